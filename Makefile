@@ -1,0 +1,36 @@
+# make demo | make test | make bench. Each one bootstraps .venv with pip when it is missing.
+PY ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+
+# torch is pinned in the same pip command as lightning: pip then takes the CPU build that lies
+# on disk here, instead of resolving a CUDA build of several GB.
+TORCH_PIN := torch==2.13.0
+
+.PHONY: demo test bench lint clean venv
+
+venv: $(STAMP)
+
+$(STAMP): packages/geometry/pyproject.toml packages/datasets/pyproject.toml packages/models/pyproject.toml
+	test -x $(BIN)/python || $(PY) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	$(BIN)/pip install --quiet $(TORCH_PIN) "lightning>=2.2" "jsonargparse[signatures]>=4.27" \
+		-e packages/geometry -e packages/datasets -e packages/models \
+		pytest ruff pandas
+	touch $(STAMP)
+
+demo: $(STAMP)
+	$(BIN)/python pipelines/demo.py --out runs/demo
+
+test: $(STAMP)
+	$(BIN)/python -m pytest -q -p no:cacheprovider
+
+bench: $(STAMP)
+	$(BIN)/python bench/run_all.py
+
+lint: $(STAMP)
+	$(BIN)/ruff check .
+
+clean:
+	rm -rf $(VENV) runs
