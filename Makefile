@@ -26,7 +26,9 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(BIN)/python -m pytest -q -p no:cacheprovider
 
+# Patchwork++ is only the ground benchmark's reference; the benchmark notes it when absent.
 bench: $(STAMP)
+	-$(BIN)/pip install --quiet -e 'packages/geometry[bench]'
 	$(BIN)/python bench/run_all.py
 
 lint: $(STAMP)
