@@ -1,0 +1,436 @@
+"""Torch box operations that live inside the detector's graph (paper, sections 3.2 to 3.4).
+
+Bilinear BEV crops of box footprints (``grid_sample``, no torchvision), the box codes of both
+stages, BEV IoU (axis-aligned and rotated) and a greedy BEV NMS written so that ``torch.export``
+can trace it.
+
+Shape shorthand:
+
+- ``K``, ``M``: numbers of boxes.
+- ``B``: frames; ``C``: feature channels; ``X', Y'``: cells of the feature map along x and y.
+- ``S``: the crop size (7 in the paper).
+
+Box formats
+-----------
+- 7-DoF boxes ``(K, 7)``: ``[x, y, z, l, w, h, yaw]`` in the lidar frame (centre, metres, radians;
+  l along the heading, yaw counter-clockwise about +z from +x).
+- axis-aligned boxes ``(K, 6)``: ``[x, y, z, dx, dy, dz]``, the centre and the extents along the
+  lidar x, y and z axes. This is the RPN's format, as in AVOD: anchors have yaw 0 or pi/2, and a
+  7-DoF box is turned into it by rotating it to the nearest multiple of pi/2 ("ortho-snapping").
+
+The second stage regresses yaw as the (cos, sin) of the doubled yaw, which is the same for a
+heading and its reverse, so the regression never has to decide front from back. A direction
+classifier then picks one of the two headings. The two bins split at ``DIRECTION_OFFSET_RAD``
+(pi/4), away from the common headings 0, pi/2 and pi.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+
+HALF_PI = math.pi / 2
+DIRECTION_OFFSET_RAD = math.pi / 4
+
+
+def wrap_angle_torch(yaw_rad: torch.Tensor) -> torch.Tensor:
+    """Angles wrapped to [-pi, pi)."""
+    return torch.remainder(yaw_rad + math.pi, 2 * math.pi) - math.pi
+
+
+def boxes_to_axis_aligned(boxes: torch.Tensor) -> torch.Tensor:
+    """Snap 7-DoF boxes to the nearest multiple of pi/2 and give their axis-aligned form.
+
+    Parameters
+    ----------
+    boxes : Tensor of shape (K, 7)
+
+    Returns
+    -------
+    Tensor of shape (K, 6)
+        ``[x, y, z, dx, dy, dz]``: l lies along x when the snapped yaw is 0 or pi, along y otherwise.
+    """
+    quarter_turns = torch.round(boxes[:, 6] / HALF_PI)
+    odd = torch.remainder(quarter_turns, 2) > 0.5
+    dx = torch.where(odd, boxes[:, 4], boxes[:, 3])
+    dy = torch.where(odd, boxes[:, 3], boxes[:, 4])
+    return torch.stack([boxes[:, 0], boxes[:, 1], boxes[:, 2], dx, dy, boxes[:, 5]], dim=1)
+
+
+def axis_aligned_to_boxes(boxes_aa: torch.Tensor) -> torch.Tensor:
+    """The 7-DoF form ``[x, y, z, dx, dy, dz, 0]`` of axis-aligned boxes (K, 6) -> (K, 7)."""
+    return torch.cat([boxes_aa, boxes_aa.new_zeros(boxes_aa.shape[0], 1)], dim=1)
+
+
+def iou_axis_aligned_bev(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """BEV IoU of axis-aligned boxes.
+
+    Parameters
+    ----------
+    a : Tensor of shape (K, 6)
+    b : Tensor of shape (M, 6)
+
+    Returns
+    -------
+    Tensor of shape (K, M)
+        In [0, 1]; 0 where a box has no area.
+    """
+    a_lo, a_hi = a[:, None, :2] - a[:, None, 3:5] / 2, a[:, None, :2] + a[:, None, 3:5] / 2
+    b_lo, b_hi = b[None, :, :2] - b[None, :, 3:5] / 2, b[None, :, :2] + b[None, :, 3:5] / 2
+    overlap = (torch.minimum(a_hi, b_hi) - torch.maximum(a_lo, b_lo)).clamp(min=0)
+    inter = overlap[..., 0] * overlap[..., 1]
+    area_a = a[:, 3] * a[:, 4]
+    area_b = b[:, 3] * b[:, 4]
+    union = area_a[:, None] + area_b[None, :] - inter
+    return torch.where(union > 0, inter / union.clamp(min=1e-12), torch.zeros_like(inter))
+
+
+def corners_bev_torch(boxes: torch.Tensor) -> torch.Tensor:
+    """BEV corners (K, 4, 2) of 7-DoF boxes, counter-clockwise from front-left."""
+    half_l, half_w = boxes[:, 3] / 2, boxes[:, 4] / 2
+    local = torch.stack(
+        [
+            torch.stack([half_l, half_w], -1),
+            torch.stack([-half_l, half_w], -1),
+            torch.stack([-half_l, -half_w], -1),
+            torch.stack([half_l, -half_w], -1),
+        ],
+        dim=1,
+    )  # (K, 4, 2)
+    c, s = torch.cos(boxes[:, 6]), torch.sin(boxes[:, 6])
+    rot = torch.stack([torch.stack([c, -s], -1), torch.stack([s, c], -1)], dim=1)  # (K, 2, 2)
+    return torch.einsum("kij,kpj->kpi", rot, local) + boxes[:, None, :2]
+
+
+def _cross(u: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    return u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
+
+
+def iou_bev_rotated(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Exact BEV IoU of rotated boxes, vectorised over all pairs.
+
+    The intersection of two convex quadrilaterals is the convex hull of the corners of each that
+    lie inside the other and of their edge crossings; its vertices are sorted by angle about their
+    centroid and its area taken with the shoelace formula.
+
+    Parameters
+    ----------
+    a : Tensor of shape (K, 7)
+    b : Tensor of shape (M, 7)
+
+    Returns
+    -------
+    Tensor of shape (K, M)
+    """
+    k, m = a.shape[0], b.shape[0]
+    if k == 0 or m == 0:
+        return a.new_zeros(k, m)
+    ca = corners_bev_torch(a)[:, None].expand(k, m, 4, 2)
+    cb = corners_bev_torch(b)[None].expand(k, m, 4, 2)
+    eps = 1e-6
+
+    def inside(points: torch.Tensor, poly: torch.Tensor) -> torch.Tensor:
+        # points (K, M, P, 2) inside the CCW polygon poly (K, M, 4, 2)
+        edges = torch.roll(poly, -1, dims=2) - poly  # (K, M, 4, 2)
+        rel = points[:, :, :, None, :] - poly[:, :, None, :, :]  # (K, M, P, 4, 2)
+        return (_cross(edges[:, :, None], rel) >= -eps).all(dim=-1)
+
+    a_in_b = inside(ca, cb)
+    b_in_a = inside(cb, ca)
+    # edge crossings: edge i of a against edge j of b
+    pa, da = ca, torch.roll(ca, -1, dims=2) - ca
+    pb, db = cb, torch.roll(cb, -1, dims=2) - cb
+    pa_, da_ = pa[:, :, :, None], da[:, :, :, None]  # (K, M, 4, 1, 2)
+    pb_, db_ = pb[:, :, None], db[:, :, None]  # (K, M, 1, 4, 2)
+    denom = _cross(da_, db_)  # (K, M, 4, 4)
+    rel = pb_ - pa_
+    safe = torch.where(denom.abs() > 1e-12, denom, torch.ones_like(denom))
+    t = _cross(rel, db_) / safe
+    u = _cross(rel, da_) / safe
+    hit = (denom.abs() > 1e-12) & (t >= 0) & (t <= 1) & (u >= 0) & (u <= 1)
+    crossings = (pa_ + t[..., None] * da_).reshape(k, m, 16, 2)
+    points = torch.cat([ca, cb, crossings], dim=2)  # (K, M, 24, 2)
+    valid = torch.cat([a_in_b, b_in_a, hit.reshape(k, m, 16)], dim=2)
+    count = valid.sum(dim=2)
+    validf = valid.to(points.dtype)
+    centroid = (points * validf[..., None]).sum(2) / count.clamp(min=1)[..., None].to(points.dtype)
+    rel_c = points - centroid[:, :, None]
+    angle = torch.atan2(rel_c[..., 1], rel_c[..., 0])
+    angle = torch.where(valid, angle, torch.full_like(angle, 10.0))
+    order = torch.argsort(angle, dim=2)
+    sorted_pts = torch.gather(points, 2, order[..., None].expand(k, m, 24, 2))
+    sorted_valid = torch.gather(valid, 2, order)
+    # invalid slots repeat the first vertex, so they add no area
+    first = sorted_pts[:, :, :1].expand_as(sorted_pts)
+    sorted_pts = torch.where(sorted_valid[..., None], sorted_pts, first)
+    nxt = torch.roll(sorted_pts, -1, dims=2)
+    inter = 0.5 * _cross(sorted_pts, nxt).sum(dim=2).abs()
+    inter = torch.where(count >= 3, inter, torch.zeros_like(inter))
+    area_a = (a[:, 3] * a[:, 4])[:, None]
+    area_b = (b[:, 3] * b[:, 4])[None, :]
+    union = area_a + area_b - inter
+    return torch.where(union > 0, inter / union.clamp(min=1e-12), torch.zeros_like(inter))
+
+
+def greedy_nms_from_iou(iou_sorted: torch.Tensor, iou_threshold: float) -> torch.Tensor:
+    """Greedy NMS on boxes already sorted by descending score, as a fixed-point iteration.
+
+    ``keep[j] = not any(keep[i] and iou[i, j] > threshold for i < j)``: the greedy answer is the
+    only fixed point, and iterating from all-True fixes at least one more entry per step, so the
+    loop ends (in as many steps as the longest suppression chain) with the greedy answer. The
+    loop has no data-dependent shapes.
+
+    Parameters
+    ----------
+    iou_sorted : Tensor of shape (K, K)
+    iou_threshold : float
+
+    Returns
+    -------
+    BoolTensor of shape (K,)
+    """
+    k = iou_sorted.shape[0]
+    suppress = torch.triu(iou_sorted > iou_threshold, diagonal=1).to(iou_sorted.dtype)
+    keep = torch.ones(k, dtype=iou_sorted.dtype, device=iou_sorted.device)
+    for _ in range(k + 1):
+        new_keep = (keep @ suppress == 0).to(keep.dtype)
+        if torch.equal(new_keep, keep):
+            break
+        keep = new_keep
+    return keep > 0
+
+
+def nms_bev_torch(
+    boxes: torch.Tensor, scores: torch.Tensor, *, iou_threshold: float, max_out: int | None = None,
+    axis_aligned: bool = False,
+) -> torch.Tensor:
+    """Greedy BEV NMS.
+
+    Parameters
+    ----------
+    boxes : Tensor of shape (K, 7), or (K, 6) with ``axis_aligned=True``
+    scores : Tensor of shape (K,)
+    iou_threshold : float
+        A box is dropped when its IoU with a kept, higher-scoring box exceeds this.
+    max_out : int, optional
+        Keep at most this many.
+
+    Returns
+    -------
+    LongTensor of shape (k,)
+        Indices into ``boxes``, by descending score.
+    """
+    if boxes.shape[0] == 0:
+        return torch.zeros(0, dtype=torch.long, device=boxes.device)
+    order = torch.argsort(scores, descending=True, stable=True)
+    ordered = boxes[order]
+    iou = iou_axis_aligned_bev(ordered, ordered) if axis_aligned else iou_bev_rotated(ordered, ordered)
+    keep = greedy_nms_from_iou(iou, iou_threshold)
+    kept = order[keep]
+    return kept if max_out is None else kept[:max_out]
+
+
+# ---------------------------------------------------------------------------- box codes
+
+
+def _diag_bev(boxes_aa: torch.Tensor) -> torch.Tensor:
+    return torch.sqrt(boxes_aa[:, 3] ** 2 + boxes_aa[:, 4] ** 2)
+
+
+def encode_axis_aligned(gt_aa: torch.Tensor, anchors_aa: torch.Tensor) -> torch.Tensor:
+    """Offsets (K, 6) of axis-aligned boxes from their anchors (K, 6) (both (K, 6)).
+
+    ``[(x - xa) / da, (y - ya) / da, (z - za) / dza, log(dx / dxa), log(dy / dya), log(dz / dza)]``
+    with ``da`` the anchor's BEV diagonal.
+    """
+    d = _diag_bev(anchors_aa)
+    return torch.stack(
+        [
+            (gt_aa[:, 0] - anchors_aa[:, 0]) / d,
+            (gt_aa[:, 1] - anchors_aa[:, 1]) / d,
+            (gt_aa[:, 2] - anchors_aa[:, 2]) / anchors_aa[:, 5],
+            torch.log(gt_aa[:, 3] / anchors_aa[:, 3]),
+            torch.log(gt_aa[:, 4] / anchors_aa[:, 4]),
+            torch.log(gt_aa[:, 5] / anchors_aa[:, 5]),
+        ],
+        dim=1,
+    )
+
+
+def decode_axis_aligned(deltas: torch.Tensor, anchors_aa: torch.Tensor) -> torch.Tensor:
+    """Inverse of :func:`encode_axis_aligned`: (K, 6) offsets and anchors -> (K, 6) boxes."""
+    d = _diag_bev(anchors_aa)
+    sizes = anchors_aa[:, 3:6] * torch.exp(deltas[:, 3:6].clamp(max=4.0))
+    return torch.stack(
+        [
+            anchors_aa[:, 0] + deltas[:, 0] * d,
+            anchors_aa[:, 1] + deltas[:, 1] * d,
+            anchors_aa[:, 2] + deltas[:, 2] * anchors_aa[:, 5],
+            sizes[:, 0],
+            sizes[:, 1],
+            sizes[:, 2],
+        ],
+        dim=1,
+    )
+
+
+def fold_yaw(yaw_rad: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Split a heading into an axis angle and a direction bin.
+
+    Returns
+    -------
+    axis_rad : Tensor
+        The heading folded into ``(-pi/4, 3pi/4]`` (modulo pi).
+    direction : LongTensor
+        1 where the heading is the axis angle plus pi, else 0.
+    """
+    lo = -DIRECTION_OFFSET_RAD
+    shifted = torch.remainder(yaw_rad - lo, 2 * math.pi)  # [0, 2pi)
+    direction = (shifted >= math.pi).long()
+    axis = torch.remainder(yaw_rad - lo, math.pi) + lo
+    return axis, direction
+
+
+def encode_boxes(gt: torch.Tensor, proposals_aa: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Second-stage regression targets of 7-DoF boxes from axis-aligned proposals.
+
+    Parameters
+    ----------
+    gt : Tensor of shape (K, 7)
+    proposals_aa : Tensor of shape (K, 6)
+
+    Returns
+    -------
+    deltas : Tensor of shape (K, 8)
+        ``[dx, dy, dz, dl, dw, dh, cos 2yaw, sin 2yaw]``: the centre as in
+        :func:`encode_axis_aligned`, the sizes as log ratios to the proposal's longer side, shorter
+        side and height.
+    direction : LongTensor of shape (K,)
+        The direction bin of :func:`fold_yaw`.
+    """
+    d = _diag_bev(proposals_aa)
+    l_ref = torch.maximum(proposals_aa[:, 3], proposals_aa[:, 4])
+    w_ref = torch.minimum(proposals_aa[:, 3], proposals_aa[:, 4])
+    _, direction = fold_yaw(gt[:, 6])
+    deltas = torch.stack(
+        [
+            (gt[:, 0] - proposals_aa[:, 0]) / d,
+            (gt[:, 1] - proposals_aa[:, 1]) / d,
+            (gt[:, 2] - proposals_aa[:, 2]) / proposals_aa[:, 5],
+            torch.log(gt[:, 3] / l_ref),
+            torch.log(gt[:, 4] / w_ref),
+            torch.log(gt[:, 5] / proposals_aa[:, 5]),
+            torch.cos(2 * gt[:, 6]),
+            torch.sin(2 * gt[:, 6]),
+        ],
+        dim=1,
+    )
+    return deltas, direction
+
+
+def decode_boxes(
+    deltas: torch.Tensor, direction_logits: torch.Tensor, proposals_aa: torch.Tensor
+) -> torch.Tensor:
+    """Inverse of :func:`encode_boxes`.
+
+    Parameters
+    ----------
+    deltas : Tensor of shape (K, 8)
+    direction_logits : Tensor of shape (K, 2)
+    proposals_aa : Tensor of shape (K, 6)
+
+    Returns
+    -------
+    Tensor of shape (K, 7)
+        Boxes with yaw wrapped to [-pi, pi).
+    """
+    d = _diag_bev(proposals_aa)
+    l_ref = torch.maximum(proposals_aa[:, 3], proposals_aa[:, 4])
+    w_ref = torch.minimum(proposals_aa[:, 3], proposals_aa[:, 4])
+    axis = torch.atan2(deltas[:, 7], deltas[:, 6]) / 2  # (-pi/2, pi/2]
+    axis = torch.where(axis <= -DIRECTION_OFFSET_RAD, axis + math.pi, axis)
+    flip = (direction_logits[:, 1] > direction_logits[:, 0]).to(axis.dtype)
+    yaw = wrap_angle_torch(axis + math.pi * flip)
+    sizes = torch.exp(deltas[:, 3:6].clamp(max=4.0))
+    return torch.stack(
+        [
+            proposals_aa[:, 0] + deltas[:, 0] * d,
+            proposals_aa[:, 1] + deltas[:, 1] * d,
+            proposals_aa[:, 2] + deltas[:, 2] * proposals_aa[:, 5],
+            l_ref * sizes[:, 0],
+            w_ref * sizes[:, 1],
+            proposals_aa[:, 5] * sizes[:, 2],
+            yaw,
+        ],
+        dim=1,
+    )
+
+
+# ---------------------------------------------------------------------------- crops
+
+
+def crop_sample_points(boxes: torch.Tensor, size: int) -> torch.Tensor:
+    """The S x S bilinear sample positions over each box's BEV footprint.
+
+    Parameters
+    ----------
+    boxes : Tensor of shape (K, 7)
+    size : int
+        S.
+
+    Returns
+    -------
+    Tensor of shape (K, S, S, 2)
+        Lidar-frame (x, y) in metres; rows run along the box's length (back to front), columns
+        along its width (right to left), so the crop is in the box's own frame.
+    """
+    steps = (torch.arange(size, dtype=boxes.dtype, device=boxes.device) + 0.5) / size - 0.5
+    u = steps[None, :, None] * boxes[:, 3, None, None]  # (K, S, 1) along the length
+    v = steps[None, None, :] * boxes[:, 4, None, None]  # (K, 1, S) across
+    c, s = torch.cos(boxes[:, 6])[:, None, None], torch.sin(boxes[:, 6])[:, None, None]
+    x = boxes[:, 0, None, None] + u * c - v * s
+    y = boxes[:, 1, None, None] + u * s + v * c
+    return torch.stack([x, y], dim=-1)
+
+
+def crop_bev(
+    features: torch.Tensor,
+    boxes: torch.Tensor,
+    *,
+    origin_xy_m: tuple[float, float],
+    cell_size_m: float,
+    size: int = 7,
+) -> torch.Tensor:
+    """Bilinear crops of box footprints from one frame's BEV feature map.
+
+    Parameters
+    ----------
+    features : Tensor of shape (1, C, X', Y')
+        Best in channels_last memory format (about 3x faster on CPU).
+    boxes : Tensor of shape (K, 7)
+        Rotated or axis-aligned (yaw 0) boxes.
+    origin_xy_m : (float, float)
+        The lidar-frame position of the feature map's corner (cell [0, 0]'s lower edges).
+    cell_size_m : float
+        The edge of one feature-map cell.
+    size : int
+        S.
+
+    Returns
+    -------
+    Tensor of shape (K, S * S * C)
+        Each crop flattened in (row, column, channel) order; zero outside the map.
+    """
+    k = boxes.shape[0]
+    n_x, n_y = features.shape[2], features.shape[3]
+    xy = crop_sample_points(boxes, size)  # (K, S, S, 2)
+    # grid_sample's grid[..., 0] indexes the last axis (Y'), grid[..., 1] the one before (X');
+    # with align_corners=False, -1 and 1 are the outer edges of the border cells.
+    gy = (xy[..., 1] - origin_xy_m[1]) / (cell_size_m * n_y) * 2 - 1
+    gx = (xy[..., 0] - origin_xy_m[0]) / (cell_size_m * n_x) * 2 - 1
+    grid = torch.stack([gy, gx], dim=-1).reshape(1, k * size, size, 2)
+    out = F.grid_sample(features, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
+    # (1, C, K*S, S) -> (K, S, S, C) -> (K, S*S*C)
+    return out.permute(0, 2, 3, 1).reshape(k, size * size * features.shape[1])
