@@ -1,0 +1,379 @@
+"""Frame encoding: ground model, BEV slices and anchors for one frame (paper, sections 3.1 to 3.2).
+
+The encoder turns one (augmented) frame into the numpy twin of one :class:`gadet.models.batch.Batch`
+row; :func:`collate` stacks such rows into a batch, padding the GT boxes and the points.
+
+Shape shorthand (as in :mod:`gadet.models.batch`):
+
+- ``C``: BEV channels (``n_slices`` height slices + density).
+- ``X, Y``: BEV cells along x and y (``grid.shape``).
+- ``A``: anchors per frame (fixed by the grid, the sizes, the stride and the yaws).
+- ``M``: GT boxes of the frame; ``N``: points of the frame inside the grid.
+
+The encoder does NOT compute RPN or second-stage targets: the detector assigns them in torch from
+``anchors`` and ``gt_boxes`` (so that the IoU thresholds and the mini-batch sampling are model
+settings, and targets can be recomputed on the device).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import torch
+
+from gadet.geometry.grid import BevGrid
+from gadet.models.batch import Batch
+
+__all__ = ["EncodedFrame", "FrameEncoder", "collate", "IGNORED_CLASS", "DROPPED_CLASSES"]
+
+GroundKind = Literal["surface", "plane"]
+
+# gt_classes value of a box whose class is not trained (and of padding rows in a batch).
+IGNORED_CLASS = -1
+# Classes removed from the GT altogether: KITTI's DontCare regions are not objects.
+DROPPED_CLASSES = frozenset({"DontCare"})
+# Ground height used where the ground model has nothing to say (an empty frame, or cells too far
+# from any point): the HDL-64E mounting height on the KITTI car, 1.73 m above the road.
+DEFAULT_GROUND_Z_M = -1.73
+
+
+@dataclass(frozen=True)
+class EncodedFrame:
+    """One encoded frame: the numpy twin of one :class:`~gadet.models.batch.Batch` row.
+
+    Attributes
+    ----------
+    bev : ndarray of shape (C, X, Y), float32
+        Height slices above the ground model (normalised to [0, 1]), then density.
+    ground_height : ndarray of shape (X, Y), float32
+        Ground height per cell in metres, finite everywhere (see :class:`FrameEncoder`).
+    anchors : ndarray of shape (A, 7), float32
+        ``[x, y, z, l, w, h, yaw]`` with ``z`` = ground height at the centre + ``h / 2``.
+    anchor_valid : ndarray of shape (A,), bool
+        Whether the anchor's BEV footprint holds at least ``min_points`` points.
+    anchor_class : ndarray of shape (A,), int64
+        Index into ``classes`` of the size the anchor has.
+    gt_boxes : ndarray of shape (M, 7), float32
+        GT boxes whose centre lies inside the grid (DontCare removed).
+    gt_classes : ndarray of shape (M,), int64
+        Index into ``classes``, or ``IGNORED_CLASS`` (-1) for classes not trained.
+    points : ndarray of shape (N, 4), float32
+        The frame's points inside the grid (x, y and the z band).
+    frame_id : str
+        ``source/drive/frame_id``.
+    """
+
+    bev: np.ndarray
+    ground_height: np.ndarray
+    anchors: np.ndarray
+    anchor_valid: np.ndarray
+    anchor_class: np.ndarray
+    gt_boxes: np.ndarray
+    gt_classes: np.ndarray
+    points: np.ndarray
+    frame_id: str = ""
+
+
+class FrameEncoder:
+    """Encode frames for the detector on one BEV grid.
+
+    Parameters
+    ----------
+    grid : BevGrid
+        The region of interest and the BEV resolution.
+    classes : sequence of str
+        The trained classes, in class-index order.
+    anchor_sizes : mapping of str to (l, w, h)
+        Anchor size per trained class, metres. Must have an entry for every class.
+    ground : {"surface", "plane"}
+        The ground model: the paper's local ground surface (min-filtered height map, filled into
+        empty cells out to half the largest anchor diagonal), or one RANSAC plane (the baseline).
+    window_m : float
+        The min-filter window of the ground surface, metres (ignored for the plane).
+    anchor_stride_m : float
+        Spacing of the anchor lattice, metres.
+    min_points : int
+        An anchor is valid when its footprint holds at least this many points.
+    n_slices, slice_min_m, slice_max_m : int, float, float
+        The BEV height slices, measured above the ground model.
+    plane_iterations, plane_threshold_m : int, float
+        RANSAC settings for ``ground="plane"``.
+    seed : int
+        Seeds the RANSAC rng when :meth:`encode` is not given one.
+
+    Notes
+    -----
+    Where the ground model has no height (cells out of reach of the fill, an empty frame) the
+    encoder uses the median ground height of the frame, or ``DEFAULT_GROUND_Z_M`` when there is
+    none, so that ``ground_height`` and the anchors' z are always finite.
+    """
+
+    def __init__(
+        self,
+        *,
+        grid: BevGrid,
+        classes: Sequence[str],
+        anchor_sizes: Mapping[str, Sequence[float]],
+        ground: GroundKind = "surface",
+        window_m: float = 2.0,
+        anchor_stride_m: float = 0.5,
+        min_points: int = 1,
+        n_slices: int = 5,
+        slice_min_m: float = -0.2,
+        slice_max_m: float = 2.3,
+        plane_iterations: int = 100,
+        plane_threshold_m: float = 0.15,
+        seed: int = 0,
+    ) -> None:
+        classes = tuple(classes)
+        if not classes or len(set(classes)) != len(classes):
+            raise ValueError(f"FrameEncoder: classes must be distinct and non-empty, got {classes}")
+        missing = [c for c in classes if c not in anchor_sizes]
+        if missing:
+            raise ValueError(
+                f"FrameEncoder: anchor_sizes needs (l, w, h) for every class; missing {missing}, "
+                f"got keys {sorted(anchor_sizes)}"
+            )
+        sizes = {}
+        for c in classes:
+            s = tuple(float(v) for v in anchor_sizes[c])
+            if len(s) != 3 or not all(v > 0 for v in s):
+                raise ValueError(
+                    f"FrameEncoder: anchor_sizes[{c!r}] must be 3 positive (l, w, h), got {s}"
+                )
+            sizes[c] = s
+        if ground not in ("surface", "plane"):
+            raise ValueError(f"FrameEncoder: ground must be 'surface' or 'plane', got {ground!r}")
+        if not window_m > 0:
+            raise ValueError(f"FrameEncoder: window_m must be > 0, got {window_m}")
+        if not anchor_stride_m > 0:
+            raise ValueError(f"FrameEncoder: anchor_stride_m must be > 0, got {anchor_stride_m}")
+        self.grid = grid
+        self.classes = classes
+        self.anchor_sizes = sizes
+        self.ground = ground
+        self.window_m = float(window_m)
+        self.anchor_stride_m = float(anchor_stride_m)
+        self.min_points = int(min_points)
+        self.n_slices = int(n_slices)
+        self.slice_min_m = float(slice_min_m)
+        self.slice_max_m = float(slice_max_m)
+        self.plane_iterations = int(plane_iterations)
+        self.plane_threshold_m = float(plane_threshold_m)
+        self.seed = int(seed)
+        # DESIGN.md: fill the ground surface out to k = d / 2 cells, d the largest anchor diagonal.
+        diag_m = max(math.hypot(l, w) for l, w, _ in sizes.values())
+        self.fill_cells = int(math.ceil(diag_m / 2.0 / grid.cell_size_m))
+        self._class_index = {c: i for i, c in enumerate(classes)}
+
+    @property
+    def n_channels(self) -> int:
+        """``C``: BEV channels (height slices + density)."""
+        return self.n_slices + 1
+
+    def crop_points(self, points: np.ndarray) -> np.ndarray:
+        """The points inside the grid: ``(N', 4)`` float32, order kept."""
+        g = self.grid
+        x, y, z = points[:, 0], points[:, 1], points[:, 2]
+        keep = (
+            (x >= g.x_min_m) & (x < g.x_max_m) & (y >= g.y_min_m) & (y < g.y_max_m)
+            & (z >= g.z_min_m) & (z < g.z_max_m)
+        )
+        return np.ascontiguousarray(points[keep], dtype=np.float32)
+
+    def filter_gt(self, boxes: np.ndarray, names: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:
+        """GT boxes with their centre in the grid, DontCare dropped, classes indexed.
+
+        Returns
+        -------
+        boxes : ndarray of shape (M', 7), float32
+        classes : ndarray of shape (M',), int64
+            Index into ``classes``; ``IGNORED_CLASS`` for any other class.
+        """
+        g = self.grid
+        keep = np.array([n not in DROPPED_CLASSES for n in names], dtype=bool).reshape(-1)
+        keep &= (
+            (boxes[:, 0] >= g.x_min_m) & (boxes[:, 0] < g.x_max_m)
+            & (boxes[:, 1] >= g.y_min_m) & (boxes[:, 1] < g.y_max_m)
+        )
+        idx = np.flatnonzero(keep)
+        index = self._class_index
+        cls = np.array([index.get(names[i], IGNORED_CLASS) for i in idx], dtype=np.int64)
+        return np.ascontiguousarray(boxes[idx], dtype=np.float32), cls
+
+    def ground_model(self, points: np.ndarray, *, rng: np.random.Generator | None = None):
+        """The frame's ground model (a :class:`gadet.geometry.ground.GroundModel`).
+
+        Parameters
+        ----------
+        points : ndarray of shape (N, 4), float32
+            The frame's points (already cropped to the grid).
+        rng : numpy.random.Generator, optional
+            For the RANSAC plane; ``default_rng(seed)`` when not given.
+        """
+        if self.ground == "surface":
+            from gadet.geometry.ground import estimate_ground_surface
+
+            return estimate_ground_surface(points, self.grid, window_m=self.window_m).fill(
+                self.fill_cells
+            )
+        from gadet.geometry.plane import fit_ransac_plane
+
+        if len(points) < 3:
+            return _FlatGround(DEFAULT_GROUND_Z_M)
+        rng = np.random.default_rng(self.seed) if rng is None else rng
+        return fit_ransac_plane(
+            points, rng=rng, iterations=self.plane_iterations, threshold_m=self.plane_threshold_m
+        )
+
+    def encode(
+        self,
+        points: np.ndarray,
+        boxes: np.ndarray,
+        names: Sequence[str],
+        *,
+        frame_id: str = "",
+        rng: np.random.Generator | None = None,
+        ground=None,
+    ) -> EncodedFrame:
+        """Encode one frame.
+
+        Parameters
+        ----------
+        points : ndarray of shape (N, 4)
+            ``[x, y, z, intensity]`` in the lidar frame; ``(0, 4)`` works.
+        boxes : ndarray of shape (M, 7)
+            GT boxes ``[x, y, z, l, w, h, yaw]``; ``(0, 7)`` works.
+        names : sequence of str, length M
+            Class names as written in the data.
+        frame_id : str
+            ``source/drive/frame_id``, carried into the batch.
+        rng : numpy.random.Generator, optional
+            For the RANSAC plane.
+        ground : GroundModel, optional
+            A ground model already computed for these points (skips the estimate).
+
+        Returns
+        -------
+        EncodedFrame
+        """
+        from gadet.geometry.anchors import generate_anchors
+        from gadet.geometry.bev import bev_features
+
+        points = np.asarray(points)
+        boxes = np.asarray(boxes)
+        if points.ndim != 2 or points.shape[1] != 4:
+            raise ValueError(
+                f"FrameEncoder.encode {frame_id}: points must be (N, 4), got {points.shape}"
+            )
+        if boxes.ndim != 2 or boxes.shape[1] != 7:
+            raise ValueError(
+                f"FrameEncoder.encode {frame_id}: boxes must be (M, 7), got {boxes.shape}"
+            )
+        if len(names) != len(boxes):
+            raise ValueError(
+                f"FrameEncoder.encode {frame_id}: {len(boxes)} boxes but {len(names)} names"
+            )
+        pts = self.crop_points(points)
+        gt_boxes, gt_classes = self.filter_gt(boxes, names)
+        model = self.ground_model(pts, rng=rng) if ground is None else ground
+        height = np.asarray(model.height_grid(self.grid), dtype=np.float32)
+        finite = np.isfinite(height)
+        fallback = float(np.median(height[finite])) if finite.any() else DEFAULT_GROUND_Z_M
+        if not finite.all():
+            height = np.where(finite, height, np.float32(fallback)).astype(np.float32)
+        bev = bev_features(
+            pts, self.grid, model, slice_min_m=self.slice_min_m, slice_max_m=self.slice_max_m,
+            n_slices=self.n_slices,
+        )
+        anchor_set = generate_anchors(
+            pts, self.grid, model, self.anchor_sizes, stride_m=self.anchor_stride_m,
+            min_points=self.min_points,
+        )
+        anchors = np.array(anchor_set.boxes, dtype=np.float32, copy=True)
+        bad_z = ~np.isfinite(anchors[:, 2])
+        if bad_z.any():
+            anchors[bad_z, 2] = fallback + anchors[bad_z, 5] / 2.0
+        return EncodedFrame(
+            bev=np.ascontiguousarray(bev, dtype=np.float32),
+            ground_height=height,
+            anchors=anchors,
+            anchor_valid=np.asarray(anchor_set.keep, dtype=bool),
+            anchor_class=np.asarray(anchor_set.class_index, dtype=np.int64),
+            gt_boxes=gt_boxes,
+            gt_classes=gt_classes,
+            points=pts,
+            frame_id=frame_id,
+        )
+
+
+@dataclass(frozen=True)
+class _FlatGround:
+    """A horizontal ground at one height: the plane model of a frame with too few points."""
+
+    z_m: float
+
+    def height_at(self, xy: np.ndarray) -> np.ndarray:
+        return np.full(len(xy), self.z_m, dtype=np.float64)
+
+    def is_ground(self, points: np.ndarray, *, tolerance_m: float = 0.2) -> np.ndarray:
+        return np.abs(points[:, 2] - self.z_m) <= tolerance_m
+
+    def height_grid(self, grid: BevGrid) -> np.ndarray:
+        return np.full(grid.shape, self.z_m, dtype=np.float32)
+
+
+def collate(frames: Sequence[EncodedFrame]) -> Batch:
+    """Stack encoded frames into a :class:`~gadet.models.batch.Batch`.
+
+    GT boxes are padded to ``M`` = the most boxes in any frame (zero rows, class ``-1``) and
+    points to ``N`` = the most points (zero rows, ``points_valid`` False). ``M`` and ``N`` may be
+    0 when every frame is empty.
+
+    Parameters
+    ----------
+    frames : sequence of EncodedFrame, length B >= 1
+        Frames encoded on the same grid with the same anchor settings.
+
+    Returns
+    -------
+    Batch
+    """
+    if len(frames) == 0:
+        raise ValueError("collate: expected at least one EncodedFrame, got none")
+    a0 = frames[0].anchors.shape
+    b0 = frames[0].bev.shape
+    for f in frames[1:]:
+        if f.anchors.shape != a0 or f.bev.shape != b0:
+            raise ValueError(
+                f"collate: frame {f.frame_id} has anchors {f.anchors.shape} and bev {f.bev.shape}, "
+                f"but frame {frames[0].frame_id} has {a0} and {b0} (different encoders?)"
+            )
+    b = len(frames)
+    m = max(len(f.gt_boxes) for f in frames)
+    n = max(len(f.points) for f in frames)
+    gt_boxes = np.zeros((b, m, 7), np.float32)
+    gt_classes = np.full((b, m), IGNORED_CLASS, np.int64)
+    points = np.zeros((b, n, 4), np.float32)
+    points_valid = np.zeros((b, n), bool)
+    for k, f in enumerate(frames):
+        gt_boxes[k, : len(f.gt_boxes)] = f.gt_boxes
+        gt_classes[k, : len(f.gt_classes)] = f.gt_classes
+        points[k, : len(f.points)] = f.points
+        points_valid[k, : len(f.points)] = True
+    return Batch(
+        bev=torch.from_numpy(np.stack([f.bev for f in frames])),
+        ground_height=torch.from_numpy(np.stack([f.ground_height for f in frames])),
+        anchors=torch.from_numpy(np.stack([f.anchors for f in frames])),
+        anchor_valid=torch.from_numpy(np.stack([f.anchor_valid for f in frames])),
+        anchor_class=torch.from_numpy(np.stack([f.anchor_class for f in frames])),
+        gt_boxes=torch.from_numpy(gt_boxes),
+        gt_classes=torch.from_numpy(gt_classes),
+        points=torch.from_numpy(points),
+        points_valid=torch.from_numpy(points_valid),
+        frame_ids=[f.frame_id for f in frames],
+    )

@@ -1,0 +1,244 @@
+"""The Lightning data module over webdataset shards (DESIGN.md, "Data flow" and "Scale").
+
+Its ``__init__`` arguments are the data part of the LightningCLI config schema (plain types only);
+nothing is read in ``__init__``: shard lists are expanded and the GT database is loaded in
+:meth:`ShardDataModule.setup`.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Literal
+
+import lightning as L
+
+from gadet.geometry.grid import BevGrid
+from gadet.models.data.augment import AugmentSettings
+from gadet.models.data.encoder import FrameEncoder
+from gadet.models.data.stream import ShardStream, StreamSettings, expand_shards, make_epoch_loader
+
+__all__ = ["ShardDataModule"]
+
+# KITTI training-set mean box sizes (l, w, h), metres.
+KITTI_ANCHOR_SIZES = {
+    "Car": [3.9, 1.6, 1.56],
+    "Pedestrian": [0.8, 0.6, 1.73],
+    "Cyclist": [1.76, 0.6, 1.73],
+}
+
+
+class ShardDataModule(L.LightningDataModule):
+    """Batches of encoded frames from webdataset shards, for fit / validate / test / predict.
+
+    Parameters
+    ----------
+    train_shards, val_shards, test_shards, predict_shards : str or None
+        Each a shard directory (every ``*.tar``), a glob, or a brace-expandable webdataset URL.
+        Training resamples shards with replacement; the other splits read each shard once.
+    classes : list of str
+        The trained classes, in class-index order.
+    anchor_sizes : dict of str to [l, w, h]
+        Anchor size per class, metres (default: KITTI means).
+    x_range_m, y_range_m, z_range_m : [min, max]
+        The region of interest in the lidar frame, metres.
+    cell_size_m : float
+        BEV resolution: 0.2 m on CPU, 0.1 m as in the paper.
+    ground : {"surface", "plane"}
+        The ground model (the paper's ablation switch).
+    ground_window_m : float
+        Min-filter window of the ground surface, metres.
+    anchor_stride_m : float
+        Anchor lattice spacing, metres.
+    anchor_min_points : int
+        An anchor is kept when its footprint holds at least this many points.
+    batch_size : int
+        Frames per batch.
+    num_workers : int
+        DataLoader worker processes per rank (decode, augment and encode run in them).
+    epoch_length : int
+        Training batches per rank per epoch (``with_epoch``; equal on every rank).
+    shuffle_buffer : int
+        Training sample shuffle buffer.
+    augment : bool
+        Augment training frames (GT sampling when ``gt_database`` is set, flip, rotation, scale).
+    gt_database : str or None
+        The GT database parquet written by ``pipelines/build_shards.py``.
+    gt_database_split : str or None
+        Paste only objects of this split of the GT database (never val objects into training);
+        ``None`` for all.
+    gt_samples : dict of str to int
+        GT-sampling quota per class.
+    gt_min_points : int
+        Smallest database object that may be pasted.
+    flip_p : float
+        Probability of the y mirror.
+    rotation_max_deg : float
+        Global rotation range, degrees (config input; radians inside).
+    scale_range : [min, max]
+        Global scale range.
+    seed : int
+        Root of every rng (shards, shuffle, augmentation, RANSAC).
+    """
+
+    def __init__(
+        self,
+        train_shards: str | None = None,
+        val_shards: str | None = None,
+        test_shards: str | None = None,
+        predict_shards: str | None = None,
+        *,
+        classes: list[str] = ["Car", "Pedestrian", "Cyclist"],  # noqa: B006 - copied, never changed
+        anchor_sizes: dict[str, list[float]] = KITTI_ANCHOR_SIZES,  # noqa: B006
+        x_range_m: list[float] = [-50.0, 50.0],  # noqa: B006
+        y_range_m: list[float] = [-30.0, 30.0],  # noqa: B006
+        z_range_m: list[float] = [-3.0, 3.0],  # noqa: B006
+        cell_size_m: float = 0.2,
+        ground: Literal["surface", "plane"] = "surface",
+        ground_window_m: float = 2.0,
+        anchor_stride_m: float = 0.5,
+        anchor_min_points: int = 1,
+        batch_size: int = 2,
+        num_workers: int = 2,
+        epoch_length: int = 1000,
+        shuffle_buffer: int = 64,
+        augment: bool = True,
+        gt_database: str | None = None,
+        gt_database_split: str | None = "train",
+        gt_samples: dict[str, int] = {"Car": 15, "Pedestrian": 10, "Cyclist": 10},  # noqa: B006
+        gt_min_points: int = 5,
+        flip_p: float = 0.5,
+        rotation_max_deg: float = 45.0,
+        scale_range: list[float] = [0.95, 1.05],  # noqa: B006
+        seed: int = 0,
+    ) -> None:
+        super().__init__()
+        self.save_hyperparameters()
+        for name, rng_ in (("x_range_m", x_range_m), ("y_range_m", y_range_m),
+                           ("z_range_m", z_range_m), ("scale_range", scale_range)):
+            if len(rng_) != 2:
+                raise ValueError(f"ShardDataModule: {name} must be [min, max], got {rng_}")
+        if batch_size < 1 or num_workers < 0 or epoch_length < 1:
+            raise ValueError(
+                "ShardDataModule: need batch_size >= 1, num_workers >= 0, epoch_length >= 1; got "
+                f"{batch_size}, {num_workers}, {epoch_length}"
+            )
+        self.train_shards = train_shards
+        self.val_shards = val_shards
+        self.test_shards = test_shards
+        self.predict_shards = predict_shards
+        self.classes = list(classes)
+        self.anchor_sizes = {k: [float(v) for v in s] for k, s in anchor_sizes.items()}
+        self.grid = BevGrid(
+            x_min_m=float(x_range_m[0]), x_max_m=float(x_range_m[1]),
+            y_min_m=float(y_range_m[0]), y_max_m=float(y_range_m[1]),
+            z_min_m=float(z_range_m[0]), z_max_m=float(z_range_m[1]),
+            cell_size_m=float(cell_size_m),
+        )
+        self.encoder = FrameEncoder(
+            grid=self.grid, classes=self.classes, anchor_sizes=self.anchor_sizes, ground=ground,
+            window_m=ground_window_m, anchor_stride_m=anchor_stride_m, min_points=anchor_min_points,
+            seed=seed,
+        )
+        self.augment_settings = (
+            AugmentSettings(
+                gt_samples=dict(gt_samples), gt_min_points=gt_min_points, flip_p=flip_p,
+                rotation_max_rad=math.radians(rotation_max_deg),
+                scale_range=(float(scale_range[0]), float(scale_range[1])),
+            )
+            if augment
+            else None
+        )
+        self.batch_size = batch_size
+        self.num_workers = num_workers
+        self.epoch_length = epoch_length
+        self.shuffle_buffer = shuffle_buffer
+        self.seed = seed
+        self.gt_database_path = gt_database
+        self.gt_database_split = gt_database_split
+        self._urls: dict[str, list[str]] = {}
+        self._gt_database = None
+        self._epochs_started = 0
+
+    # -- Lightning hooks ------------------------------------------------------------------------
+
+    def setup(self, stage: str | None = None) -> None:
+        """Expand the shard lists this stage needs and load the GT database for training."""
+        wanted = {
+            "fit": ("train", "val"), "validate": ("val",), "test": ("test",),
+            "predict": ("predict",), None: ("train", "val", "test", "predict"),
+        }.get(stage, ())
+        specs = {"train": self.train_shards, "val": self.val_shards, "test": self.test_shards,
+                 "predict": self.predict_shards}
+        for split in wanted:
+            if specs[split] is not None and split not in self._urls:
+                self._urls[split] = expand_shards(specs[split])
+        if stage == "fit" and "train" not in self._urls:
+            raise ValueError("ShardDataModule: fit needs train_shards, got None")
+        if (
+            "train" in wanted and self.augment_settings is not None
+            and self.gt_database_path is not None and self._gt_database is None
+        ):
+            from gadet.datasets.shards import read_gt_database
+
+            db = read_gt_database(self.gt_database_path, split=self.gt_database_split)
+            if len(db) == 0:
+                raise ValueError(
+                    f"ShardDataModule: GT database {self.gt_database_path} holds no object of "
+                    f"split {self.gt_database_split!r} (set gt_database_split)"
+                )
+            self._gt_database = db
+
+    def train_dataloader(self):
+        return self._loader("train")
+
+    def val_dataloader(self):
+        return self._loader("val")
+
+    def test_dataloader(self):
+        return self._loader("test")
+
+    def predict_dataloader(self):
+        return self._loader("predict")
+
+    # -- helpers --------------------------------------------------------------------------------
+
+    def _rank_world(self) -> tuple[int, int]:
+        trainer = getattr(self, "trainer", None)
+        if trainer is not None:
+            return int(trainer.global_rank), int(trainer.world_size)
+        import torch.distributed as dist
+
+        if dist.is_available() and dist.is_initialized():
+            return dist.get_rank(), dist.get_world_size()
+        return 0, 1
+
+    def _current_epoch(self) -> int:
+        trainer = getattr(self, "trainer", None)
+        if trainer is not None:
+            return int(trainer.current_epoch)
+        epoch = self._epochs_started
+        self._epochs_started += 1
+        return epoch
+
+    def stream(self, split: str) -> ShardStream:
+        """The :class:`ShardStream` of ``split`` (``train``, ``val``, ``test``, ``predict``)."""
+        if split not in self._urls:
+            self.setup({"train": "fit", "val": "validate"}.get(split, split))
+        if split not in self._urls:
+            raise ValueError(f"ShardDataModule: no {split}_shards configured")
+        rank, world = self._rank_world()
+        train = split == "train"
+        settings = StreamSettings(
+            batch_size=self.batch_size, resampled=train,
+            batches_per_epoch=self.epoch_length if train else None,
+            shuffle_buffer=self.shuffle_buffer, seed=self.seed, rank=rank, world_size=world,
+        )
+        return ShardStream(
+            self._urls[split], encoder=self.encoder, settings=settings,
+            augment=self.augment_settings if train else None,
+            gt_database=self._gt_database if train else None,
+        )
+
+    def _loader(self, split: str):
+        return make_epoch_loader(self.stream(split), num_workers=self.num_workers,
+                                 epoch_fn=self._current_epoch)

@@ -1,0 +1,303 @@
+"""The webdataset stream of the data module: shards -> frames -> augmented -> encoded -> batches.
+
+One :class:`ShardStream` is one split's ``IterableDataset``. Each time it is iterated (once per
+epoch, in every DataLoader worker) it builds a ``webdataset.DataPipeline``::
+
+    ResampledShards (training) | SimpleShardList (evaluation, shardshuffle off)
+    -> split by rank -> split_by_worker -> tarfile_to_samples
+    -> shuffle (training, explicit rng) -> decode -> augment (training) -> encode
+    -> batched(collate) [-> with_epoch(batches of this worker) for training]
+
+DDP (DESIGN.md, "Scale"): training draws shards with replacement and stops each worker after a
+fixed number of batches, so every rank yields exactly ``batches_per_epoch`` batches and no rank
+waits on another (webdataset#188). Evaluation reads every shard exactly once: rank ``r`` of ``R``
+reads shards ``r, r + R, ...`` and, within it, DataLoader worker ``w`` of ``W`` every ``W``-th of
+those; a rank with fewer shards yields fewer batches.
+
+Seeding: every rng derives from ``numpy.random.SeedSequence([seed, rank, worker, epoch])``, so a
+run is reproducible for a fixed world size and worker count. The rank and world size are taken in
+the main process when the loader is made (workers started with ``spawn`` do not see the process
+group), which is why the rank split is a local stage rather than ``webdataset.split_by_node``
+(same rule: ``islice(shards, rank, None, world_size)``).
+"""
+
+from __future__ import annotations
+
+import glob
+import io
+import json
+import os
+import random
+import zlib
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
+from itertools import islice
+
+import numpy as np
+import torch
+import webdataset as wds
+from torch.utils.data import IterableDataset
+
+from gadet.datasets.frame import Frame, ObjectMeta
+from gadet.models.data.augment import AugmentSettings, augment_frame
+from gadet.models.data.encoder import FrameEncoder, collate
+
+__all__ = ["expand_shards", "decode_sample", "ShardStream", "StreamSettings"]
+
+
+def expand_shards(spec: str) -> list[str]:
+    """The shard URLs named by ``spec``.
+
+    Parameters
+    ----------
+    spec : str
+        A directory (every ``*.tar`` in it, sorted), a glob (``out/shards/train-*.tar``, sorted),
+        or a brace-expandable webdataset URL (``out/shards/train-{000000..000003}.tar``; several
+        joined with ``::``).
+
+    Returns
+    -------
+    list of str
+    """
+    if not isinstance(spec, str) or not spec:
+        raise ValueError(f"shards: expected a directory, glob or URL string, got {spec!r}")
+    if os.path.isdir(spec):
+        urls = sorted(glob.glob(os.path.join(spec, "*.tar")))
+        if not urls:
+            raise ValueError(f"shards: directory {spec} holds no *.tar shard")
+        return urls
+    if any(ch in spec for ch in "*?[") and "{" not in spec:
+        urls = sorted(glob.glob(spec))
+        if not urls:
+            raise ValueError(f"shards: glob {spec!r} matches no file")
+        return urls
+    urls = wds.shardlists.expand_urls(spec)
+    local = [u for u in urls if "://" not in u and not u.startswith("pipe:")]
+    missing = [u for u in local if not os.path.exists(u)]
+    if missing:
+        raise ValueError(f"shards: {len(missing)} of {len(urls)} shards of {spec!r} do not exist, "
+                         f"first {missing[0]}")
+    return urls
+
+
+def _decode_npy(data: bytes) -> np.ndarray:
+    return np.lib.format.read_array(io.BytesIO(data), allow_pickle=False)
+
+
+def decode_sample(sample: dict) -> Frame:
+    """A raw webdataset sample (dict of bytes) -> :class:`~gadet.datasets.frame.Frame`.
+
+    Raises ``ValueError`` naming the shard and the sample key when a member is missing or bad.
+    """
+    url, key = str(sample.get("__url__", "?")), str(sample.get("__key__", "?"))
+    try:
+        from gadet.datasets.shards import sample_to_frame
+    except ImportError:
+        sample_to_frame = _sample_to_frame
+    try:
+        return sample_to_frame(sample)
+    except Exception as e:  # noqa: BLE001 - re-raised with the shard and the key
+        if url in str(e) and key in str(e):
+            raise
+        raise ValueError(f"shard {url}, sample {key}: {e}") from e
+
+
+def _sample_to_frame(sample: dict) -> Frame:
+    """Stand-in for ``gadet.datasets.shards.sample_to_frame`` (the format of CONTRACTS.md)."""
+    for member in ("points.npy", "boxes.npy", "labels.json", "meta.json"):
+        if member not in sample:
+            has = sorted(k for k in sample if not k.startswith("__"))
+            raise ValueError(f"member {member} missing (has {has})")
+    points = _decode_npy(sample["points.npy"]).astype(np.float32, copy=False)
+    boxes = _decode_npy(sample["boxes.npy"]).astype(np.float32, copy=False)
+    labels = json.loads(sample["labels.json"])
+    meta = json.loads(sample["meta.json"])
+    names = tuple(labels["names"])
+    ts = meta.get("timestamp_s")
+    return Frame(
+        points=points.reshape(-1, 4), boxes=boxes.reshape(-1, 7), names=names,
+        meta=ObjectMeta.empty(len(names)), source=meta["source"], drive=meta["drive"],
+        frame_id=meta["frame_id"], timestamp_s=float("nan") if ts is None else float(ts),
+        fov=meta.get("fov", "360"),
+    )
+
+
+def frame_name(frame: Frame) -> str:
+    """``source/drive/frame_id`` of a frame."""
+    return f"{frame.source}/{frame.drive}/{frame.frame_id}"
+
+
+@dataclass(frozen=True)
+class StreamSettings:
+    """How one split is streamed.
+
+    Attributes
+    ----------
+    batch_size : int
+        Frames per batch.
+    resampled : bool
+        Training mode: draw shards with replacement, shuffle samples, augment, fixed epoch.
+    batches_per_epoch : int or None
+        Batches per rank per epoch (training; required when ``resampled``).
+    shuffle_buffer : int
+        Sample shuffle buffer (training only).
+    seed : int
+        Root of every rng.
+    rank, world_size : int
+        This process's place in the DDP world (taken in the main process).
+    """
+
+    batch_size: int
+    resampled: bool
+    batches_per_epoch: int | None = None
+    shuffle_buffer: int = 64
+    seed: int = 0
+    rank: int = 0
+    world_size: int = 1
+
+    def __post_init__(self) -> None:
+        if self.batch_size < 1:
+            raise ValueError(f"batch_size must be >= 1, got {self.batch_size}")
+        if self.resampled and (self.batches_per_epoch is None or self.batches_per_epoch < 1):
+            raise ValueError(
+                f"training needs epoch_length >= 1 batches, got {self.batches_per_epoch}"
+            )
+        if not 0 <= self.rank < self.world_size:
+            raise ValueError(f"rank must be in [0, {self.world_size}), got {self.rank}")
+
+
+def _split_by_rank(src: Iterator, *, rank: int, world_size: int) -> Iterator:
+    """``webdataset.split_by_node`` with the rank fixed when the loader was made."""
+    return islice(src, rank, None, world_size) if world_size > 1 else src
+
+
+def worker_seed_sequence(seed: int, rank: int, worker: int, epoch: int) -> np.random.SeedSequence:
+    """The seed sequence of one (rank, DataLoader worker, epoch)."""
+    return np.random.SeedSequence([seed, rank, worker, epoch])
+
+
+class ShardStream(IterableDataset):
+    """One split's stream of :class:`~gadet.models.batch.Batch` (see the module docstring).
+
+    Parameters
+    ----------
+    urls : sequence of str
+        Shard URLs (from :func:`expand_shards`).
+    encoder : FrameEncoder
+    settings : StreamSettings
+    augment : AugmentSettings or None
+        Training augmentation; ``None`` for none.
+    gt_database : object or None
+        A ``GtDatabase`` for GT sampling (``augment.gt_samples``).
+    """
+
+    def __init__(
+        self,
+        urls: Sequence[str],
+        *,
+        encoder: FrameEncoder,
+        settings: StreamSettings,
+        augment: AugmentSettings | None = None,
+        gt_database=None,
+    ) -> None:
+        super().__init__()
+        if len(urls) == 0:
+            raise ValueError("ShardStream: no shard URLs")
+        self.urls = list(urls)
+        self.encoder = encoder
+        self.settings = settings
+        self.augment = augment
+        self.gt_database = gt_database
+        self.epoch = 0
+
+    def set_epoch(self, epoch: int) -> None:
+        """Set the epoch that seeds the next iteration (call before the DataLoader forks)."""
+        self.epoch = int(epoch)
+
+    def _worker(self) -> tuple[int, int]:
+        info = torch.utils.data.get_worker_info()
+        return (0, 1) if info is None else (info.id, info.num_workers)
+
+    def worker_batches(self, worker: int, n_workers: int) -> int:
+        """Training batches that DataLoader worker ``worker`` of ``n_workers`` yields per epoch."""
+        n = self.settings.batches_per_epoch or 0
+        return n // n_workers + (1 if worker < n % n_workers else 0)
+
+    def process(self, frame: Frame, rng: np.random.Generator | None):
+        """Decoded frame -> (augmented) -> :class:`EncodedFrame`."""
+        name = frame_name(frame)
+        points, boxes, names = frame.points, frame.boxes, frame.names
+        if rng is None:
+            # Evaluation: a per-frame rng, so the result does not depend on the worker split.
+            rng = np.random.default_rng([self.settings.seed, zlib.crc32(name.encode())])
+        elif self.augment is not None:
+            points, boxes, names, _ = augment_frame(
+                points, boxes, names, settings=self.augment, encoder=self.encoder,
+                gt_database=self.gt_database, rng=rng,
+            )
+        return self.encoder.encode(points, boxes, names, frame_id=name, rng=rng)
+
+    def pipeline(self, worker: int, n_workers: int) -> wds.DataPipeline:
+        """The pipeline of one DataLoader worker for the current epoch."""
+        s = self.settings
+        ss = worker_seed_sequence(s.seed, s.rank, worker, self.epoch)
+        shard_seed, shuffle_seed, sample_seed = (int(x) for x in ss.generate_state(3))
+        split_rank = wds.pipelinefilter(_split_by_rank)(rank=s.rank, world_size=s.world_size)
+        if s.resampled:
+            rng = np.random.default_rng(sample_seed)
+            stages: list = [
+                wds.ResampledShards(self.urls, seed=shard_seed, deterministic=True,
+                                    worker_seed=lambda: 0),
+                split_rank,
+                wds.split_by_worker,
+                wds.tarfile_to_samples(),
+                wds.shuffle(s.shuffle_buffer, initial=s.shuffle_buffer,
+                            rng=random.Random(shuffle_seed)),
+                wds.map(decode_sample),
+                wds.map(lambda f: self.process(f, rng)),
+                wds.batched(s.batch_size, collation_fn=collate, partial=False),
+            ]
+            return wds.DataPipeline(*stages).with_epoch(self.worker_batches(worker, n_workers))
+        stages = [
+            wds.SimpleShardList(self.urls, seed=None),  # shardshuffle off: a fixed order
+            split_rank,
+            wds.split_by_worker,
+            wds.tarfile_to_samples(),
+            wds.map(decode_sample),
+            wds.map(lambda f: self.process(f, None)),
+            wds.batched(s.batch_size, collation_fn=collate, partial=True),
+        ]
+        return wds.DataPipeline(*stages)
+
+    def __iter__(self):
+        worker, n_workers = self._worker()
+        if self.settings.resampled and self.worker_batches(worker, n_workers) == 0:
+            return iter(())
+        return iter(self.pipeline(worker, n_workers))
+
+    def epoch_batches(self, n_workers: int) -> int | None:
+        """Batches per rank per epoch (training), ``None`` for evaluation."""
+        if not self.settings.resampled:
+            return None
+        w = max(1, n_workers)
+        return sum(self.worker_batches(k, w) for k in range(w))
+
+
+def make_epoch_loader(stream: ShardStream, *, num_workers: int, epoch_fn: Callable[[], int]):
+    """A DataLoader over ``stream`` that sets the stream's epoch before each pass forks workers."""
+    return _EpochLoader(stream, epoch_fn=epoch_fn, batch_size=None, num_workers=num_workers,
+                        persistent_workers=False)
+
+
+class _EpochLoader(torch.utils.data.DataLoader):
+    """DataLoader that seeds each pass with the current epoch (workers are re-forked per pass)."""
+
+    def __init__(self, *args, epoch_fn: Callable[[], int], **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self._epoch_fn = epoch_fn
+
+    def __iter__(self):
+        self.dataset.set_epoch(self._epoch_fn())
+        return super().__iter__()
+
+
