@@ -1,0 +1,153 @@
+"""KITTI object reading on the 9 real frames: scans, crop, planes, images, splits, Frames."""
+
+from __future__ import annotations
+
+from collections import Counter
+
+import numpy as np
+import pytest
+
+from gadet.datasets.errors import DataFormatError, FrameNotFoundError
+from gadet.datasets.frame import Frame
+from gadet.datasets.kitti.calib import read_calib
+from gadet.datasets.kitti.object import (
+    KittiObjectDataset,
+    crop_to_camera_fov,
+    plane_camera_to_lidar,
+    read_image_size,
+    read_planes,
+    read_split,
+    read_velodyne,
+    write_velodyne,
+)
+
+# Point counts of the 9 full frames and of their velodyne_reduced crops (file size / 16).
+FULL_POINTS = [115384, 120268, 126891, 113110, 115976, 125086, 110089, 122798, 122555]
+REDUCED_POINTS = [20285, 18630, 20210, 18911, 19063, 19962, 19473, 19423, 17238]
+
+
+def test_nine_frames_read(kitti_training):
+    for i, n in enumerate(FULL_POINTS):
+        points = read_velodyne(kitti_training / "velodyne" / f"{i:06d}.bin")
+        assert points.shape == (n, 4) and points.dtype == np.float32
+    assert min(FULL_POINTS) == 110089 and max(FULL_POINTS) == 126891  # the README's range
+    points = read_velodyne(kitti_training / "velodyne" / "000000.bin")
+    assert 0 <= points[:, 3].min() and points[:, 3].max() <= 1  # reflectance
+
+
+def test_fov_crop_reproduces_velodyne_reduced_exactly(kitti_training):
+    for i in range(9):
+        fid = f"{i:06d}"
+        points = read_velodyne(kitti_training / "velodyne" / f"{fid}.bin")
+        calib = read_calib(kitti_training / "calib" / f"{fid}.txt")
+        size = read_image_size(kitti_training / "image_2" / f"{fid}.png")
+        reduced = read_velodyne(kitti_training / "velodyne_reduced" / f"{fid}.bin")
+        cropped = crop_to_camera_fov(points, calib, size)
+        assert len(reduced) == REDUCED_POINTS[i]
+        np.testing.assert_array_equal(cropped, reduced)  # values and order
+
+
+def test_image_size_from_png_header(kitti_training, tmp_path):
+    assert read_image_size(kitti_training / "image_2" / "000000.png") == (1224, 370)
+    assert read_image_size(kitti_training / "image_2" / "000001.png") == (1242, 375)
+    assert read_image_size(kitti_training / "image_2" / "000006.png") == (1238, 374)
+    (tmp_path / "x.png").write_bytes(b"GIF89a" + bytes(30))
+    with pytest.raises(DataFormatError, match=r"x\.png: expected a PNG"):
+        read_image_size(tmp_path / "x.png")
+
+
+def test_planes(kitti_training):
+    plane = read_planes(kitti_training / "planes" / "000000.txt")
+    np.testing.assert_array_equal(plane, [-7.051729e-03, -9.997791e-01, -1.980151e-02, 1.680367])
+    calib = read_calib(kitti_training / "calib" / "000000.txt")
+    lidar = plane_camera_to_lidar(plane, calib)
+    # Ground about 1.7 m below the sensor, nearly level.
+    assert lidar[2] > 0.999 and 1.6 < lidar[3] / lidar[2] < 1.85
+
+
+def test_split_files(tmp_path):
+    (tmp_path / "val.txt").write_text("000001\n000003\n\n000007\n")
+    assert read_split(tmp_path / "val.txt") == ["000001", "000003", "000007"]
+    (tmp_path / "bad.txt").write_text("000001\n000002 000003\n")
+    with pytest.raises(DataFormatError, match=r"bad\.txt:2: expected one frame id"):
+        read_split(tmp_path / "bad.txt")
+
+
+def test_velodyne_round_trip_and_empty(tmp_path):
+    points = np.array([[1.0, -2.0, 0.5, 0.25], [3.0, 4.0, -1.5, 1.0]], np.float64)
+    write_velodyne(tmp_path / "a.bin", points)
+    assert (tmp_path / "a.bin").stat().st_size == 32
+    np.testing.assert_array_equal(read_velodyne(tmp_path / "a.bin"), points)
+    write_velodyne(tmp_path / "e.bin", np.zeros((0, 4)))
+    assert read_velodyne(tmp_path / "e.bin").shape == (0, 4)
+    with pytest.raises(ValueError, match=r"\(N, 4\)"):
+        write_velodyne(tmp_path / "b.bin", np.zeros((3, 3)))
+
+
+def test_bin_size_not_multiple_of_16(tmp_path):
+    (tmp_path / "odd.bin").write_bytes(bytes(16 * 3 + 8))
+    with pytest.raises(DataFormatError, match=r"odd\.bin: expected a multiple of 16 bytes.*56"):
+        read_velodyne(tmp_path / "odd.bin")
+
+
+def test_nan_and_inf_points(tmp_path):
+    points = np.zeros((5, 4), np.float32)
+    points[1, 0] = np.nan
+    points[3, 2] = -np.inf
+    write_velodyne(tmp_path / "nan.bin", points)
+    with pytest.raises(DataFormatError, match=r"nan\.bin: .*NaN or inf in 2 points.*point 1"):
+        read_velodyne(tmp_path / "nan.bin")
+    with pytest.warns(UserWarning, match="dropped 2 points"):
+        kept = read_velodyne(tmp_path / "nan.bin", drop_nonfinite=True)
+    assert kept.shape == (3, 4) and np.isfinite(kept).all()
+
+
+def test_dataset_frames(kitti_training):
+    ds = KittiObjectDataset(kitti_training.parent)
+    assert ds.frame_ids == [f"{i:06d}" for i in range(9)] and len(ds) == 9
+    frame = ds["000001"]
+    assert isinstance(frame, Frame)
+    assert (frame.source, frame.drive, frame.frame_id, frame.fov) == (
+        "kitti-object", "", "000001", "camera")
+    assert np.isnan(frame.timestamp_s)
+    assert len(frame.points) == REDUCED_POINTS[1]
+    assert Counter(frame.names) == {"Truck": 1, "Car": 1, "Cyclist": 1, "DontCare": 4}
+    assert frame.boxes.shape == (7, 7) and frame.boxes.dtype == np.float32
+    assert np.isnan(frame.meta.score).all()
+    truck_bbox = np.float32([599.41, 156.40, 629.75, 189.25])
+    np.testing.assert_array_equal(frame.meta.bbox_2d[0], truck_bbox)
+    assert frame.meta.occlusion[2] == 3 and frame.meta.alpha_rad[0] == np.float32(-1.57)
+    assert frame.extras["image_size"] == (1242, 375) and frame.extras["plane_lidar"].shape == (4,)
+    assert frame.calib == read_calib(kitti_training / "calib" / "000001.txt")
+    assert ds[1].frame_id == "000001" and ds[-1].frame_id == "000008"
+    full = KittiObjectDataset(kitti_training, crop_fov=False)[0]
+    assert len(full.points) == FULL_POINTS[0] and full.fov == "camera"
+
+
+def test_dataset_every_frame_and_split_ids(kitti_training, tmp_path):
+    frames = list(KittiObjectDataset(kitti_training))
+    assert [len(f.points) for f in frames] == REDUCED_POINTS
+    assert sum(len(f.boxes) for f in frames) == sum(
+        len((kitti_training / "label_2" / f"{i:06d}.txt").read_text().split("\n")) - 1
+        for i in range(9))
+    (tmp_path / "val.txt").write_text("000004\n000002\n")
+    ds = KittiObjectDataset(kitti_training, ids=tmp_path / "val.txt")
+    assert ds.frame_ids == ["000004", "000002"] and ds[0].frame_id == "000004"
+
+
+def test_frame_id_that_does_not_exist(kitti_training):
+    ds = KittiObjectDataset(kitti_training)
+    with pytest.raises(FrameNotFoundError, match=r"training: no frame '000009'"):
+        ds["000009"]
+    with pytest.raises(ValueError, match="frame index 9 out of range"):
+        ds[9]
+    with pytest.raises(KeyError):
+        ds["nope"]
+    ghost = KittiObjectDataset(kitti_training, ids=["000042"])
+    with pytest.raises(ValueError, match=r"velodyne/000042\.bin: velodyne scan missing"):
+        ghost["000042"]
+
+
+def test_not_a_kitti_folder(tmp_path):
+    with pytest.raises(DataFormatError, match="velodyne/"):
+        KittiObjectDataset(tmp_path)
