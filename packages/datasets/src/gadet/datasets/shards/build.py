@@ -1,0 +1,505 @@
+"""Build a shard set: webdataset tars, per-shard index rows, MCAP, the parquet index, the GT
+database and the manifest (DESIGN.md, "Data flow"; the GT database feeds the paper's GT sampling).
+
+The build is a fixed plan of work units, so that it can be atomic, resumable, deterministic,
+parallel and split across machines:
+
+- **plan**: drives and frame ids sorted; ``frames_per_shard`` = floor(target bytes / encoded size
+  of the split's first frame), at least 1; shards never cross a drive, and are numbered over the
+  whole split, so that every part of a ``--part I/N`` build names its shards the same way a single
+  build would.
+- **units**: one per shard (the tar plus its three rows files
+  ``rows/<shard>.{frames,objects,gt}.parquet``)
+  and one per MCAP file. A unit writes every file atomically; the manifest is rewritten (atomically)
+  after each finished unit. A rerun skips the units whose files all verify against the manifest
+  and rebuilds the rest, so a killed build resumes to the same bytes as a clean one.
+- **derived files**: ``index/frames.parquet``, ``index/objects.parquet`` and ``gt_database.parquet``
+  are assembled from the rows files of every split in the manifest, once all units are there (for
+  a part build: by ``merge``).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import multiprocessing
+import os
+import shutil
+import zlib
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from gadet.datasets.frame import Frame
+from gadet.datasets.shards import gt_database, index, tar_writer
+from gadet.datasets.shards.atomic import FileDigest, atomic_writer, hash_file, remove_stale_tmp
+from gadet.datasets.shards.manifest import MANIFEST_NAME, Manifest, load_manifest
+from gadet.datasets.shards.mcap_writer import write_mcap
+from gadet.datasets.shards.sample import FORMAT_VERSION, frame_key, frame_to_sample
+from gadet.datasets.shards.sources import FrameSource, InMemorySource
+
+DEFAULT_SHARD_SIZE_MB = 200.0
+FRAMES_INDEX = "index/frames.parquet"
+OBJECTS_INDEX = "index/objects.parquet"
+GT_DATABASE = "gt_database.parquet"
+ROW_KINDS = ("frames", "objects", "gt")
+
+
+@dataclass(frozen=True)
+class ShardUnit:
+    """One shard: ``shards/<split>-<index:06d>.tar`` holding ``frame_ids`` of one drive."""
+
+    split: str
+    index: int
+    drive: str
+    frame_ids: tuple[str, ...]
+
+    @property
+    def stem(self) -> str:
+        return f"{self.split}-{self.index:06d}"
+
+    @property
+    def tar(self) -> str:
+        return f"shards/{self.stem}.tar"
+
+    def rows(self, kind: str) -> str:
+        return f"rows/{self.stem}.{kind}.parquet"
+
+    @property
+    def files(self) -> tuple[str, ...]:
+        return (self.tar, *(self.rows(k) for k in ROW_KINDS))
+
+
+@dataclass(frozen=True)
+class McapUnit:
+    """One MCAP file: a drive's frames, or the whole split for KITTI object."""
+
+    split: str
+    drive: str
+    frame_ids: tuple[str, ...]
+
+    @property
+    def path(self) -> str:
+        return (
+            f"mcap/{self.split}.mcap" if not self.drive else f"mcap/{self.split}-{self.drive}.mcap"
+        )
+
+    @property
+    def files(self) -> tuple[str, ...]:
+        return (self.path,)
+
+
+@dataclass(frozen=True)
+class BuildPlan:
+    """The whole split's units, before any ``--part`` selection."""
+
+    source: str
+    split: str
+    frames_per_shard: int
+    shards: tuple[ShardUnit, ...]
+    mcaps: tuple[McapUnit, ...]
+    by_drive: bool
+
+    @property
+    def sha256(self) -> str:
+        doc = {
+            "source": self.source,
+            "split": self.split,
+            "fps": self.frames_per_shard,
+            "shards": [[u.tar, u.drive, list(u.frame_ids)] for u in self.shards],
+            "mcaps": [[u.path, u.drive, list(u.frame_ids)] for u in self.mcaps],
+        }
+        return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()
+
+    @property
+    def n_frames(self) -> int:
+        return sum(len(u.frame_ids) for u in self.shards)
+
+    def select_part(self, part: tuple[int, int] | None) -> tuple[list[ShardUnit], list[McapUnit]]:
+        """The units of part ``I`` of ``N``: contiguous ranges of drives (or of shards when the
+        source is one drive, i.e. KITTI object, whose single MCAP goes to part 0)."""
+        if part is None:
+            return list(self.shards), list(self.mcaps)
+        i, n = part
+        if self.by_drive:
+            drives = sorted({u.drive for u in self.shards})
+            mine = {d for k, d in enumerate(drives) if k * n // len(drives) == i}
+            return (
+                [u for u in self.shards if u.drive in mine],
+                [u for u in self.mcaps if u.drive in mine],
+            )
+        k = len(self.shards)
+        return (
+            [u for s, u in enumerate(self.shards) if s * n // k == i],
+            list(self.mcaps) if i == 0 else [],
+        )
+
+
+def sample_nbytes(sample: dict) -> int:
+    """Bytes a sample takes in a tar: payloads rounded up to 512-byte blocks, plus headers."""
+    return sum(512 + -(-len(v) // 512) * 512 for k, v in sample.items() if not k.startswith("__"))
+
+
+def make_plan(
+    source: FrameSource,
+    *,
+    split: str,
+    shard_size_mb: float = DEFAULT_SHARD_SIZE_MB,
+    mcap: bool = False,
+) -> BuildPlan:
+    """Lay out the split's shards and MCAP files (reads the first frame to size the shards)."""
+    if not shard_size_mb > 0:
+        raise ValueError(f"shard_size_mb must be > 0, got {shard_size_mb}")
+    if not split or "/" in split or "-" in split or "." in split:
+        raise ValueError(f"split name must be non-empty without '/', '-' or '.', got {split!r}")
+    drives = [(d, tuple(source.frame_ids(d))) for d in source.drives()]
+    drives = [(d, ids) for d, ids in drives if ids]
+    if not drives:
+        raise ValueError(f"source {source.name}: no frames to build")
+    first = frame_to_sample(source.load(drives[0][0], drives[0][1][0]))
+    fps = max(1, int(shard_size_mb * 1e6 // sample_nbytes(first)))
+    shards, mcaps = [], []
+    for drive, ids in drives:
+        for start in range(0, len(ids), fps):
+            shards.append(ShardUnit(split, len(shards), drive, ids[start : start + fps]))
+        if mcap:
+            mcaps.append(McapUnit(split, drive, ids))
+    return BuildPlan(
+        source=source.name,
+        split=split,
+        frames_per_shard=fps,
+        shards=tuple(shards),
+        mcaps=tuple(mcaps),
+        by_drive=source.partition_by_drive() and len(drives) > 1,
+    )
+
+
+def _write_parquet(path: Path, table: pa.Table) -> FileDigest:
+    sink = pa.BufferOutputStream()
+    pq.write_table(table, sink, compression="zstd")
+    with atomic_writer(path) as f:
+        f.write(sink.getvalue().to_pybytes())
+    return f.digest()
+
+
+def _entry(digest: FileDigest, kind: str, split: str, **extra) -> dict:
+    return {"sha256": digest.sha256, "size": digest.size, "kind": kind, "split": split, **extra}
+
+
+def run_shard_unit(source: FrameSource, unit: ShardUnit, out_dir: str) -> dict[str, dict]:
+    """Write one shard and its rows files; return their manifest entries."""
+    out = Path(out_dir)
+    frame_rows, object_cols, gt_cols = [], [], []
+    keys = []
+
+    def samples() -> Iterable[dict]:
+        for fid in unit.frame_ids:
+            frame = source.load(unit.drive, fid)
+            sample = frame_to_sample(frame)
+            crc = {
+                f"{sample['__key__']}.{k}": zlib.crc32(v)
+                for k, v in sample.items()
+                if not k.startswith("__")
+            }
+            gt = gt_database.gt_rows(frame, split=unit.split)
+            rows = index.frame_rows(
+                frame,
+                split=unit.split,
+                shard=unit.tar,
+                n_points_in_box=gt.n_points_in_box,
+                member_crc32=crc,
+            )
+            frame_rows.append(rows.frame)
+            object_cols.append(rows.objects)
+            gt_cols.append(gt.columns)
+            keys.append(sample["__key__"])
+            yield sample
+
+    entries = {}
+    tar_digest = tar_writer.write_tar(out / unit.tar, samples())
+    if len(set(keys)) != len(keys):
+        raise ValueError(f"{unit.tar}: two frames share a key in drive {unit.drive!r}")
+    n = len(keys)
+    entries[unit.tar] = _entry(
+        tar_digest, "shard", unit.split, n_samples=n, first_key=keys[0], last_key=keys[-1]
+    )
+    tables = {
+        "frames": index.frames_table(frame_rows),
+        "objects": index.objects_table(object_cols),
+        "gt": gt_database.gt_table(gt_cols),
+    }
+    for kind, table in tables.items():
+        entries[unit.rows(kind)] = _entry(
+            _write_parquet(out / unit.rows(kind), table), "rows", unit.split, n_samples=n
+        )
+    return entries
+
+
+def run_mcap_unit(source: FrameSource, unit: McapUnit, out_dir: str) -> dict[str, dict]:
+    """Write one MCAP file; return its manifest entry."""
+    frames = (source.load(unit.drive, fid) for fid in unit.frame_ids)
+    digest = write_mcap(Path(out_dir) / unit.path, frames)
+    return {unit.path: _entry(digest, "mcap", unit.split, n_samples=len(unit.frame_ids))}
+
+
+def _run(args) -> tuple[int, dict[str, dict]]:
+    source, unit, out_dir = args
+    if isinstance(unit, ShardUnit):
+        return len(unit.frame_ids), run_shard_unit(source, unit, out_dir)
+    return 0, run_mcap_unit(source, unit, out_dir)
+
+
+def manifest_name(part: tuple[int, int] | None) -> str:
+    """``manifest.json``, or ``manifest.part-<I>-of-<N>.json`` for a part build."""
+    return MANIFEST_NAME if part is None else f"manifest.part-{part[0]}-of-{part[1]}.json"
+
+
+def _unit_done(manifest: Manifest, out: Path, files: Sequence[str]) -> bool:
+    return all(manifest.verify_file(out, f) is None for f in files)
+
+
+@dataclass(frozen=True)
+class BuildResult:
+    """What a build did: units built and skipped, frames written, the manifest path."""
+
+    manifest_path: Path
+    n_units_built: int
+    n_units_skipped: int
+    n_frames_built: int
+    n_frames_total: int
+
+
+def build_shards(
+    source: FrameSource,
+    out_dir: str | os.PathLike,
+    *,
+    split: str,
+    shard_size_mb: float = DEFAULT_SHARD_SIZE_MB,
+    mcap: bool = False,
+    workers: int = 1,
+    part: tuple[int, int] | None = None,
+    progress: bool = False,
+    on_unit_done: Callable[[dict[str, dict]], None] | None = None,
+) -> BuildResult:
+    """Build (or resume) one split of a shard set into ``out_dir``.
+
+    Parameters
+    ----------
+    source : FrameSource
+        Where the frames come from (:func:`gadet.datasets.shards.sources.open_source`).
+    out_dir : path-like
+        The shard set's folder; other splits already in it are kept.
+    split : str
+        The split's name (``training``, ``train``, ``val``, ``all``...).
+    shard_size_mb : float
+        Target shard size in MB (1e6 bytes).
+    mcap : bool
+        Also write the MCAP files.
+    workers : int
+        Processes that build units in parallel (1: in this process).
+    part : (I, N), optional
+        Build only part I (0-based) of N; the manifest goes to ``manifest.part-I-of-N.json`` and
+        ``merge`` assembles the parts.
+    progress : bool
+        Show a tqdm bar over frames.
+    on_unit_done : callable, optional
+        Called with each finished unit's manifest entries, after the manifest is saved.
+    """
+    if part is not None:
+        i, n = part
+        if not (n >= 1 and 0 <= i < n):
+            raise ValueError(f"part must be I/N with 0 <= I < N, got {i}/{n}")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    remove_stale_tmp(out)
+    plan = make_plan(source, split=split, shard_size_mb=shard_size_mb, mcap=mcap)
+    name = manifest_name(part)
+    manifest = load_manifest(out, name=name) or Manifest(part=part)
+    if manifest.format_version != FORMAT_VERSION:
+        raise ValueError(
+            f"{out / name}: format_version {manifest.format_version}, this code writes "
+            f"{FORMAT_VERSION}; build into a new folder"
+        )
+    old = manifest.splits.get(split)
+    if old is not None and old.get("plan_sha256") != plan.sha256:
+        # another plan for this split (other source, size or frames): nothing of it is reusable
+        for rel in [r for r, e in manifest.files.items() if e.get("split") == split]:
+            (out / rel).unlink(missing_ok=True)
+            del manifest.files[rel]
+    shard_units, mcap_units = plan.select_part(part)
+    manifest.complete = False
+    manifest.splits[split] = {
+        "source": plan.source,
+        "frames_per_shard": plan.frames_per_shard,
+        "plan_sha256": plan.sha256,
+        "n_units": len(plan.shards) + len(plan.mcaps),
+        "complete": False,
+        "n_samples": sum(len(u.frame_ids) for u in shard_units),
+        "shards": {u.tar: len(u.frame_ids) for u in shard_units},
+    }
+    units = [*shard_units, *mcap_units]
+    todo = [u for u in units if not _unit_done(manifest, out, u.files)]
+    manifest.save(out, name=name)
+
+    n_todo_frames = sum(len(u.frame_ids) for u in todo if isinstance(u, ShardUnit))
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=n_todo_frames, unit="frame", desc=f"build {split}")
+
+    def done(n_frames: int, entries: dict[str, dict]) -> None:
+        manifest.files.update(entries)
+        manifest.save(out, name=name)
+        if bar is not None:
+            bar.update(n_frames)
+        if on_unit_done is not None:
+            on_unit_done(entries)
+
+    jobs = [(source, u, str(out)) for u in todo]
+    try:
+        if workers <= 1 or len(jobs) <= 1:
+            for job in jobs:
+                done(*_run(job))
+        else:
+            ctx = multiprocessing.get_context("fork")
+            with ctx.Pool(min(workers, len(jobs))) as pool:
+                for result in pool.imap_unordered(_run, jobs):
+                    done(*result)
+    finally:
+        if bar is not None:
+            bar.close()
+
+    manifest.splits[split]["complete"] = True
+    if part is None:
+        write_derived(out, manifest)
+    manifest.complete = all(s.get("complete") for s in manifest.splits.values())
+    manifest.save(out, name=name)
+    return BuildResult(
+        manifest_path=out / name,
+        n_units_built=len(todo),
+        n_units_skipped=len(units) - len(todo),
+        n_frames_built=n_todo_frames,
+        n_frames_total=sum(len(u.frame_ids) for u in shard_units),
+    )
+
+
+def write_derived(out: Path, manifest: Manifest) -> None:
+    """Assemble the index and the GT database from every rows file in the manifest."""
+    rows = sorted(r for r, e in manifest.files.items() if e["kind"] == "rows")
+    for kind, rel, file_kind in (
+        ("frames", FRAMES_INDEX, "index"),
+        ("objects", OBJECTS_INDEX, "index"),
+        ("gt", GT_DATABASE, "gt_database"),
+    ):
+        parts = [pq.read_table(out / r) for r in rows if r.endswith(f".{kind}.parquet")]
+        schema = {
+            "frames": index.FRAMES_SCHEMA,
+            "objects": index.OBJECTS_SCHEMA,
+            "gt": gt_database.GT_SCHEMA,
+        }[kind]
+        table = pa.concat_tables(parts) if parts else schema.empty_table()
+        n = table.num_rows if kind == "frames" else None
+        extra = {"n_samples": n} if n is not None else {"n_rows": table.num_rows}
+        manifest.files[rel] = _entry(_write_parquet(out / rel, table), file_kind, "*", **extra)
+
+
+def write_shards(
+    frames: Iterable[Frame],
+    out_dir: str | os.PathLike,
+    *,
+    split: str,
+    shard_size_mb: float = DEFAULT_SHARD_SIZE_MB,
+    mcap: bool = False,
+) -> BuildResult:
+    """Write in-memory frames as a shard set (same layout as the pipeline's); sorted by key.
+
+    Parameters
+    ----------
+    frames : iterable of Frame
+        Their ``(drive, frame_id)`` must be unique; ``source`` is kept per frame.
+    out_dir, split, shard_size_mb, mcap
+        As in :func:`build_shards`.
+    """
+    frames = list(frames)
+    keys = [frame_key(f) for f in frames]
+    if len(set(keys)) != len(keys):
+        raise ValueError("write_shards: two frames have the same source/drive/frame_id key")
+    return build_shards(
+        InMemorySource(frames), out_dir, split=split, shard_size_mb=shard_size_mb, mcap=mcap
+    )
+
+
+def merge_parts(out_dir: str | os.PathLike, part_dirs: Sequence[str | os.PathLike]) -> Path:
+    """Join the part builds of ``--part I/N`` into one shard set in ``out_dir``.
+
+    Each part folder holds ``manifest.part-I-of-N.json`` (a folder may hold several parts, and
+    ``out_dir`` may be one of them: merge in place). Every file is checked against its part
+    manifest and copied in (unless already there); the parts must cover 0..N-1 exactly once,
+    with the same plan for every split. Returns the merged manifest's path.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    found: dict[int, tuple[Path, Manifest]] = {}
+    total = None
+    for d in dict.fromkeys(Path(p) for p in part_dirs):
+        names = sorted(d.glob("manifest.part-*-of-*.json"))
+        if not names:
+            raise ValueError(f"{d}: no manifest.part-I-of-N.json (is it a --part build?)")
+        for path in names:
+            m = load_manifest(d, name=path.name)
+            i, n = m.part
+            if total is not None and n != total:
+                raise ValueError(f"{path}: part of {n}, other parts are of {total}")
+            total = n
+            if i in found:
+                raise ValueError(f"{path}: part {i} given twice ({found[i][0]})")
+            if not m.complete:
+                raise ValueError(f"{path}: part {i}/{n} is not complete; rerun its build")
+            found[i] = (d, m)
+    missing = sorted(set(range(total)) - set(found))
+    if missing:
+        raise ValueError(f"merge: parts {missing} of {total} are missing")
+    merged = Manifest()
+    for i in sorted(found):
+        d, m = found[i]
+        for split, info in m.splits.items():
+            have = merged.splits.get(split)
+            if have is None:
+                merged.splits[split] = {**info, "shards": dict(info["shards"])}
+            else:
+                if have["plan_sha256"] != info["plan_sha256"]:
+                    raise ValueError(f"{d}: split {split!r} was planned differently in part {i}")
+                have["shards"].update(info["shards"])
+                have["n_samples"] += info["n_samples"]
+        for rel, entry in m.files.items():
+            if rel in merged.files:
+                raise ValueError(f"merge: {rel} is in two parts")
+            problem = m.verify_file(d, rel)
+            if problem is not None:
+                raise ValueError(f"{d}: part {i}: {problem}")
+            dest = out / rel
+            if dest.resolve() != (d / rel).resolve():
+                with atomic_writer(dest) as f, open(d / rel, "rb") as src:
+                    shutil.copyfileobj(src, f, 1 << 22)
+                if f.digest().sha256 != entry["sha256"]:
+                    raise ValueError(f"{d / rel}: changed while it was copied")
+            merged.files[rel] = entry
+    for info in merged.splits.values():
+        info["shards"] = dict(sorted(info["shards"].items()))
+        info["complete"] = True
+    write_derived(out, merged)
+    merged.complete = True
+    merged.save(out)
+    for i, (d, _m) in found.items():
+        if d.resolve() == out.resolve():
+            (out / manifest_name((i, total))).unlink(missing_ok=True)
+    return out / MANIFEST_NAME
+
+
+def file_digest(path: str | os.PathLike) -> FileDigest:
+    """sha256 and size of a file (re-exported for the pipeline)."""
+    return hash_file(path)

@@ -1,0 +1,219 @@
+"""Where a build's frames come from: one small adapter per ``--source`` over the readers.
+
+Each adapter lists its drives and frame ids (sorted, so the build order is fixed) and loads one
+frame by id. Adapters are picklable (they hold paths; the readers are opened lazily in each
+worker process). The folder layout is checked at the door, so that pointing a source at the
+wrong kind of folder fails at once with the folder and what was expected.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+from collections.abc import Sequence
+from pathlib import Path
+
+from gadet.datasets.frame import Frame
+
+SOURCES = ("kitti-object", "kitti-raw", "semantickitti", "synthetic")
+_DRIVE_RE = re.compile(r"^(?P<date>\d{4}_\d{2}_\d{2})_drive_(?P<drive>\d{4})_sync$")
+
+
+class FrameSource:
+    """The interface: ``name``, ``drives()``, ``frame_ids(drive)``, ``load(drive, frame_id)``."""
+
+    name: str = ""
+
+    def drives(self) -> list[str]:
+        raise NotImplementedError
+
+    def frame_ids(self, drive: str) -> list[str]:
+        raise NotImplementedError
+
+    def load(self, drive: str, frame_id: str) -> Frame:
+        raise NotImplementedError
+
+    def partition_by_drive(self) -> bool:
+        """Whether ``--part`` splits by drive (True) or by frame ranges (False)."""
+        return True
+
+
+class KittiObjectSource(FrameSource):
+    """KITTI object ``<root>/training``: every frame, or the ids listed in a split file."""
+
+    name = "kitti-object"
+
+    def __init__(self, root: str | Path, *, split_file: str | Path | None = None) -> None:
+        self.root = Path(root)
+        velo = self.root / "training" / "velodyne"
+        if not velo.is_dir() or not any(velo.glob("*.bin")):
+            raise ValueError(
+                f"{self.root}: not a KITTI object folder (expected training/velodyne/*.bin)"
+            )
+        self.split_file = None if split_file is None else Path(split_file)
+        if self.split_file is not None and not self.split_file.is_file():
+            raise ValueError(f"{self.split_file}: split file not found")
+        self._ds = None
+        self._ids: list[str] | None = None
+
+    def __getstate__(self):
+        return {"root": self.root, "split_file": self.split_file, "_ds": None, "_ids": self._ids}
+
+    def _dataset(self):
+        if self._ds is None:
+            from gadet.datasets.kitti.object import KittiObjectDataset
+
+            self._ds = KittiObjectDataset(self.root)
+        return self._ds
+
+    def drives(self) -> list[str]:
+        return [""]
+
+    def frame_ids(self, drive: str) -> list[str]:
+        if self._ids is None:
+            available = sorted(self._dataset().frame_ids)
+            if self.split_file is None:
+                self._ids = available
+            else:
+                from gadet.datasets.kitti.object import read_split
+
+                wanted = sorted(read_split(self.split_file))
+                missing = sorted(set(wanted) - set(available))
+                if missing:
+                    raise ValueError(
+                        f"{self.split_file}: {len(missing)} frame ids not in "
+                        f"{self.root}/training (first: {missing[0]})"
+                    )
+                self._ids = wanted
+        return list(self._ids)
+
+    def load(self, drive: str, frame_id: str) -> Frame:
+        return self._dataset()[frame_id]
+
+    def partition_by_drive(self) -> bool:
+        return False
+
+
+class KittiRawSource(FrameSource):
+    """Every ``<root>/<date>/<date>_drive_<nnnn>_sync`` drive (KITTI raw or the synthetic world)."""
+
+    def __init__(self, root: str | Path, *, name: str = "kitti-raw") -> None:
+        self.root = Path(root)
+        self.name = name
+        self._drives = {}
+        for d in sorted(self.root.glob("*/*_drive_*_sync")):
+            m = _DRIVE_RE.match(d.name)
+            if m and (d / "velodyne_points" / "data").is_dir():
+                self._drives[d.name] = (m["date"], m["drive"])
+        if not self._drives:
+            raise ValueError(
+                f"{self.root}: not a KITTI raw folder (expected "
+                "<date>/<date>_drive_<nnnn>_sync/velodyne_points/data/*.bin)"
+            )
+        self._open: dict = {}
+
+    def __getstate__(self):
+        return {"root": self.root, "name": self.name, "_drives": self._drives, "_open": {}}
+
+    def _drive(self, drive: str):
+        if drive not in self._open:
+            from gadet.datasets.kitti.raw import KittiRawDrive
+
+            date, number = self._drives[drive]
+            self._open = {drive: KittiRawDrive(self.root, date, number)}  # one open drive at a time
+        return self._open[drive]
+
+    def drives(self) -> list[str]:
+        return sorted(self._drives)
+
+    def frame_ids(self, drive: str) -> list[str]:
+        return sorted(self._drive(drive).frame_ids)
+
+    def load(self, drive: str, frame_id: str) -> Frame:
+        reader = self._drive(drive)
+        ids = reader.frame_ids
+        index = ids.index(frame_id) if isinstance(ids, list) else list(ids).index(frame_id)
+        frame = reader[index]
+        if frame.source != self.name:
+            frame = dataclasses.replace(frame, source=self.name)
+        return frame
+
+
+class SemanticKittiSource(FrameSource):
+    """Every ``<root>/sequences/<seq>`` with a ``velodyne`` folder."""
+
+    name = "semantickitti"
+
+    def __init__(self, root: str | Path) -> None:
+        self.root = Path(root)
+        self._seqs = sorted(
+            d.name for d in (self.root / "sequences").glob("*") if (d / "velodyne").is_dir()
+        )
+        if not self._seqs:
+            raise ValueError(
+                f"{self.root}: not a SemanticKITTI folder (expected sequences/<nn>/velodyne/*.bin)"
+            )
+        self._open: dict = {}
+
+    def __getstate__(self):
+        return {"root": self.root, "_seqs": self._seqs, "_open": {}}
+
+    def _seq(self, seq: str):
+        if seq not in self._open:
+            from gadet.datasets.semantickitti import SemanticKittiSequence
+
+            self._open = {seq: SemanticKittiSequence(self.root, seq)}
+        return self._open[seq]
+
+    def drives(self) -> list[str]:
+        return list(self._seqs)
+
+    def frame_ids(self, drive: str) -> list[str]:
+        return sorted(self._seq(drive).frame_ids)
+
+    def load(self, drive: str, frame_id: str) -> Frame:
+        reader = self._seq(drive)
+        return reader[list(reader.frame_ids).index(frame_id)]
+
+
+class InMemorySource(FrameSource):
+    """Frames already in memory (``write_shards``); the drive and frame ids come from the frames."""
+
+    def __init__(self, frames: Sequence[Frame]) -> None:
+        self._frames = {}
+        sources = {f.source for f in frames}
+        self.name = sources.pop() if len(sources) == 1 else "mixed"
+        for f in frames:
+            k = (f.drive, f.frame_id)
+            if k in self._frames:
+                raise ValueError(
+                    f"write_shards: frame {f.source}/{f.drive}/{f.frame_id} given twice"
+                )
+            self._frames[k] = f
+
+    def drives(self) -> list[str]:
+        return sorted({d for d, _ in self._frames})
+
+    def frame_ids(self, drive: str) -> list[str]:
+        return sorted(fid for d, fid in self._frames if d == drive)
+
+    def load(self, drive: str, frame_id: str) -> Frame:
+        return self._frames[(drive, frame_id)]
+
+
+def open_source(
+    source: str, root: str | Path, *, split: str | None = None, split_file: str | Path | None = None
+) -> FrameSource:
+    """The adapter for ``--source``; ``split`` names ``ImageSets/<split>.txt`` for KITTI object."""
+    if source not in SOURCES:
+        raise ValueError(f"--source must be one of {SOURCES}, got {source!r}")
+    root = Path(root)
+    if not root.is_dir():
+        raise ValueError(f"{root}: source folder does not exist")
+    if source == "kitti-object":
+        if split_file is None and split is not None:
+            split_file = root / "ImageSets" / f"{split}.txt"
+        return KittiObjectSource(root, split_file=split_file)
+    if source in ("kitti-raw", "synthetic"):
+        return KittiRawSource(root, name=source)
+    return SemanticKittiSource(root)
