@@ -29,7 +29,9 @@ def test_rotated_iou_matches_numpy_geometry():
 
 def test_rotated_iou_hand_values_and_empty():
     a = torch.tensor([[0, 0, 0, 2, 2, 1, 0.0]])
-    b = torch.tensor([[1, 0, 0, 2, 2, 1, 0.0], [0, 0, 0, 2, 2, 1, math.pi / 4], [9, 9, 0, 1, 1, 1, 0]])
+    b = torch.tensor(
+        [[1, 0, 0, 2, 2, 1, 0.0], [0, 0, 0, 2, 2, 1, math.pi / 4], [9, 9, 0, 1, 1, 1, 0]]
+    )
     iou = ops.iou_bev_rotated(a, b)[0]
     # half overlap: 2 / (4 + 4 - 2); square vs its 45-degree turn: octagon 8(sqrt2 - 1)
     octagon = 8 * (math.sqrt(2) - 1)
@@ -47,7 +49,9 @@ def test_axis_aligned_iou_equals_rotated_for_snapped_boxes():
 
 
 def test_snap_swaps_length_and_width_at_quarter_turns():
-    boxes = torch.tensor([[0, 0, 0, 4, 2, 1, 0.1], [0, 0, 0, 4, 2, 1, 1.5], [0, 0, 0, 4, 2, 1, -3.0]])
+    boxes = torch.tensor(
+        [[0, 0, 0, 4, 2, 1, 0.1], [0, 0, 0, 4, 2, 1, 1.5], [0, 0, 0, 4, 2, 1, -3.0]]
+    )
     aa = ops.boxes_to_axis_aligned(boxes)
     torch.testing.assert_close(aa[:, 3:5], torch.tensor([[4.0, 2.0], [2.0, 4.0], [4.0, 2.0]]))
 
@@ -83,7 +87,9 @@ def test_axis_aligned_code_round_trip():
 def test_box_code_round_trip_keeps_heading():
     rng = np.random.default_rng(4)
     gt = torch.from_numpy(_random_boxes(rng, 50)).double()
-    gt[:5, 6] = torch.tensor([0.0, math.pi / 2, -math.pi / 2, -math.pi, math.pi / 4 + 0.01]).double()
+    gt[:5, 6] = torch.tensor(
+        [0.0, math.pi / 2, -math.pi / 2, -math.pi, math.pi / 4 + 0.01]
+    ).double()
     props = ops.boxes_to_axis_aligned(torch.from_numpy(_random_boxes(rng, 50)).double())
     deltas, direction = ops.encode_boxes(gt, props)
     logits = torch.nn.functional.one_hot(direction, 2).double()

@@ -50,7 +50,7 @@ def boxes_to_axis_aligned(boxes: torch.Tensor) -> torch.Tensor:
     Returns
     -------
     Tensor of shape (K, 6)
-        ``[x, y, z, dx, dy, dz]``: l lies along x when the snapped yaw is 0 or pi, along y otherwise.
+        ``[x, y, z, dx, dy, dz]``: l along x when the snapped yaw is 0 or pi, else along y.
     """
     quarter_turns = torch.round(boxes[:, 6] / HALF_PI)
     odd = torch.remainder(quarter_turns, 2) > 0.5
@@ -194,6 +194,20 @@ def greedy_nms_from_iou(iou_sorted: torch.Tensor, iou_threshold: float) -> torch
     k = iou_sorted.shape[0]
     suppress = torch.triu(iou_sorted > iou_threshold, diagonal=1).to(iou_sorted.dtype)
     keep = torch.ones(k, dtype=iou_sorted.dtype, device=iou_sorted.device)
+    if torch.compiler.is_exporting():
+        # the same iteration as a traced loop (torch.export cannot follow a Python loop whose
+        # exit depends on data)
+        from torch._higher_order_ops.while_loop import while_loop
+
+        def cond(keep_: torch.Tensor, changed: torch.Tensor) -> torch.Tensor:
+            return changed.clone()
+
+        def body(keep_: torch.Tensor, changed: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+            new_keep = (keep_ @ suppress == 0).to(keep_.dtype)
+            return new_keep, (new_keep != keep_).any()
+
+        keep, _ = while_loop(cond, body, (keep, torch.ones((), dtype=torch.bool)))
+        return keep > 0
     for _ in range(k + 1):
         new_keep = (keep @ suppress == 0).to(keep.dtype)
         if torch.equal(new_keep, keep):
@@ -203,7 +217,11 @@ def greedy_nms_from_iou(iou_sorted: torch.Tensor, iou_threshold: float) -> torch
 
 
 def nms_bev_torch(
-    boxes: torch.Tensor, scores: torch.Tensor, *, iou_threshold: float, max_out: int | None = None,
+    boxes: torch.Tensor,
+    scores: torch.Tensor,
+    *,
+    iou_threshold: float,
+    max_out: int | None = None,
     axis_aligned: bool = False,
 ) -> torch.Tensor:
     """Greedy BEV NMS.
@@ -226,7 +244,11 @@ def nms_bev_torch(
         return torch.zeros(0, dtype=torch.long, device=boxes.device)
     order = torch.argsort(scores, descending=True, stable=True)
     ordered = boxes[order]
-    iou = iou_axis_aligned_bev(ordered, ordered) if axis_aligned else iou_bev_rotated(ordered, ordered)
+    iou = (
+        iou_axis_aligned_bev(ordered, ordered)
+        if axis_aligned
+        else iou_bev_rotated(ordered, ordered)
+    )
     keep = greedy_nms_from_iou(iou, iou_threshold)
     kept = order[keep]
     return kept if max_out is None else kept[:max_out]
