@@ -1,0 +1,17 @@
+"""The synthetic lidar world: an HDL-64E over continuous terrain, with per-point truth.
+
+Drives are written in the real KITTI formats (raw drives with tracklets, or the object layout),
+so that everything downstream reads them through the code that reads real KITTI. See
+:mod:`~gadet.datasets.synthetic.terrain`, :mod:`~gadet.datasets.synthetic.sensor`,
+:mod:`~gadet.datasets.synthetic.scene`, :mod:`~gadet.datasets.synthetic.drive` and
+:mod:`~gadet.datasets.synthetic.writers`.
+"""
+
+from gadet.datasets.synthetic.drive import TERRAIN_CHOICES, kitti_calib, simulate_drive
+from gadet.datasets.synthetic.sensor import Hdl64e, hdl64e
+from gadet.datasets.synthetic.terrain import Terrain, make_terrain
+
+__all__ = [
+    "TERRAIN_CHOICES", "Hdl64e", "Terrain", "hdl64e", "kitti_calib", "make_terrain",
+    "simulate_drive",
+]

@@ -1,0 +1,480 @@
+"""A Velodyne HDL-64E as KITTI mounts it, and a vectorised first-hit ray caster.
+
+KITTI's lidar (Geiger et al., "Vision meets Robotics: The KITTI Dataset", IJRR 2013, section 2)
+is an HDL-64E on the roof, 1.73 m above the road, turning at 10 Hz. Its 64 lasers span about
++2 deg to -24.8 deg of elevation in two blocks (upper: +2 to -8.33 deg in 1/3 deg steps; lower:
+-8.83 to -24.8 deg in about 1/2 deg steps). One turn fires about 2,000 times per laser.
+
+Ray casting has no per-ray Python loop:
+
+- Terrain: every azimuth column shares one terrain profile. The profile is sampled at ~210
+  horizontal ranges, turned into elevation angles ``phi_j = atan((h_j - z0) / rho_j)`` and
+  accumulated with a running maximum; a beam of elevation ``e`` first meets the ground at the first
+  sample where that maximum reaches ``e``, found for all beams of all columns with one
+  ``searchsorted``. Bisection on the exact height field then refines the hit inside its bracket.
+- Primitives (boxes, vertical and lateral cylinders, ellipsoids): each is transformed into its own
+  unit frame, where the ray meets a unit cube, cylinder or sphere; intersections are computed for
+  ray x primitive pairs only inside each primitive's azimuth sector and elevation band.
+
+The nearest of the terrain and primitive hits is the return, so occlusion is real. Range noise,
+dropout and an intensity from material reflectivity and incidence angle come last.
+
+Shapes: ``B`` beams, ``K`` azimuth steps, ``R = B * K`` rays (ray ``c * B + b`` is column ``c``,
+beam ``b``), ``P`` primitives, ``N`` returned points.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from gadet.datasets.synthetic.terrain import Terrain
+
+BOX, CYLINDER_Z, CYLINDER_Y, ELLIPSOID = 0, 1, 2, 3
+INSTANCE_SHIFT = 16
+
+# which unit-frame axes are bounded by slabs and which enter the quadratic, per primitive kind
+_SLAB_AXES = np.array([[1, 1, 1], [0, 0, 1], [0, 1, 0], [0, 0, 0]], np.float64)
+_QUAD_AXES = np.array([[0, 0, 0], [1, 1, 0], [1, 0, 1], [1, 1, 1]], np.float64)
+
+
+def hdl64e_elevations_rad() -> np.ndarray:
+    """The 64 beam elevations of an HDL-64E, ascending, shape (64,), radians."""
+    upper = np.linspace(2.0, -8.33, 32)
+    lower = np.linspace(-8.83, -24.8, 32)
+    return np.sort(np.deg2rad(np.concatenate([upper, lower])))
+
+
+@dataclass(frozen=True)
+class Hdl64e:
+    """Sensor model.
+
+    Parameters
+    ----------
+    elevation_rad : ndarray of shape (B,)
+        Beam elevations, ascending (rad).
+    azimuth_steps : int
+        Firings per laser per turn (K).
+    height_m : float
+        Sensor height above the road under it.
+    max_range_m : float
+        Longest slant range that returns.
+    range_noise_m : float
+        Standard deviation of the Gaussian range noise.
+    dropout : float
+        Base probability that a return is lost; it grows with range and on dark surfaces.
+    rate_hz : float
+        Turns per second.
+    """
+
+    elevation_rad: np.ndarray
+    azimuth_steps: int = 2000
+    height_m: float = 1.73
+    max_range_m: float = 120.0
+    range_noise_m: float = 0.02
+    dropout: float = 0.015
+    rate_hz: float = 10.0
+
+    @property
+    def n_beams(self) -> int:
+        return len(self.elevation_rad)
+
+    def azimuths_rad(self) -> np.ndarray:
+        """Column azimuths in the lidar frame, shape (K,), from -pi upwards."""
+        k = self.azimuth_steps
+        return -np.pi + 2.0 * np.pi * (np.arange(k) + 0.5) / k
+
+    def directions(self) -> np.ndarray:
+        """Unit ray directions in the lidar frame, shape (K * B, 3), ray ``c * B + b``."""
+        az = self.azimuths_rad()[:, None]
+        el = self.elevation_rad[None, :]
+        d = np.stack(
+            np.broadcast_arrays(np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)),
+            axis=-1,
+        )
+        return d.reshape(-1, 3)
+
+
+def hdl64e(*, azimuth_steps: int = 2000) -> Hdl64e:
+    """The KITTI HDL-64E with ``azimuth_steps`` firings per turn."""
+    if azimuth_steps < 8:
+        raise ValueError(f"azimuth_steps must be >= 8, got {azimuth_steps}")
+    return Hdl64e(elevation_rad=hdl64e_elevations_rad(), azimuth_steps=int(azimuth_steps))
+
+
+@dataclass(frozen=True)
+class Primitives:
+    """Solid primitives in the world frame, each with a material and a label.
+
+    Parameters
+    ----------
+    kind : ndarray of shape (P,), int8
+        ``BOX``, ``CYLINDER_Z`` (axis up), ``CYLINDER_Y`` (axis across, a wheel) or ``ELLIPSOID``.
+    center : ndarray of shape (P, 3)
+        World centre (m).
+    half : ndarray of shape (P, 3)
+        Half extents of the primitive's own bounding box along its axes (m): a cylinder's radius
+        sits on its two round axes.
+    yaw : ndarray of shape (P,)
+        Rotation about +z (rad).
+    reflectivity : ndarray of shape (P,)
+        Lidar reflectivity in [0, 1].
+    label : ndarray of shape (P,), uint32
+        SemanticKITTI label: class in the lower 16 bits, instance in the upper 16 bits.
+    """
+
+    kind: np.ndarray
+    center: np.ndarray
+    half: np.ndarray
+    yaw: np.ndarray
+    reflectivity: np.ndarray
+    label: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.kind)
+
+    @staticmethod
+    def empty() -> Primitives:
+        return Primitives(
+            kind=np.zeros(0, np.int8), center=np.zeros((0, 3)), half=np.zeros((0, 3)),
+            yaw=np.zeros(0), reflectivity=np.zeros(0), label=np.zeros(0, np.uint32),
+        )
+
+    @staticmethod
+    def concatenate(parts: list[Primitives]) -> Primitives:
+        parts = [p for p in parts if len(p)]
+        if not parts:
+            return Primitives.empty()
+        return Primitives(
+            **{
+                f: np.concatenate([getattr(p, f) for p in parts])
+                for f in ("kind", "center", "half", "yaw", "reflectivity", "label")
+            }
+        )
+
+
+@dataclass(frozen=True)
+class Scan:
+    """One simulated turn.
+
+    Parameters
+    ----------
+    points : ndarray of shape (N, 4), float32
+        ``[x, y, z, intensity]`` in the lidar frame (level, x along the ego heading).
+    labels : ndarray of shape (N,), uint32
+        SemanticKITTI labels of the points.
+    instance_ids : ndarray of shape (I,), int64
+        Instances that at least one ray meets.
+    rays_unoccluded : ndarray of shape (I,), int64
+        Rays that would meet each instance if nothing stood in front of it.
+    rays_visible : ndarray of shape (I,), int64
+        Rays whose first hit is the instance (before dropout).
+    """
+
+    points: np.ndarray
+    labels: np.ndarray
+    instance_ids: np.ndarray
+    rays_unoccluded: np.ndarray
+    rays_visible: np.ndarray
+
+
+def _range_samples(max_range_m: float) -> np.ndarray:
+    near = np.arange(1.0, 13.3, 0.2)
+    far = near[-1] * np.exp(np.arange(1, int(np.log(max_range_m / near[-1]) / 0.015) + 2) * 0.015)
+    return np.concatenate([near, far])
+
+
+def cast(
+    sensor: Hdl64e,
+    terrain: Terrain,
+    primitives: Primitives,
+    *,
+    origin_world: np.ndarray,
+    yaw_rad: float,
+    rng: np.random.Generator,
+) -> Scan:
+    """Simulate one turn of the sensor.
+
+    Parameters
+    ----------
+    sensor : Hdl64e
+    terrain : Terrain
+    primitives : Primitives
+        Everything above the ground, in the world frame.
+    origin_world : ndarray of shape (3,)
+        Sensor position in the world frame (m).
+    yaw_rad : float
+        Heading of the lidar's +x axis in the world frame; the lidar frame is kept level.
+    rng : numpy.random.Generator
+        Draws the range noise and the dropout.
+
+    Returns
+    -------
+    Scan
+    """
+    origin_world = np.asarray(origin_world, np.float64)
+    dirs = sensor.directions()
+    n_beams, n_cols = sensor.n_beams, sensor.azimuth_steps
+    n_rays = len(dirs)
+    t_ground = _cast_terrain(sensor, terrain, origin_world, yaw_rad)
+    t_prim, p_prim, inst_ids, unoccluded, hit_pairs_inst = _cast_primitives(
+        sensor, dirs, primitives, origin_world, yaw_rad
+    )
+    use_prim = t_prim < t_ground
+    t = np.where(use_prim, t_prim, t_ground)
+    hit = t <= sensor.max_range_m
+    ray = np.flatnonzero(hit)
+    t = t[ray]
+    from_prim = use_prim[ray]
+    d_lidar = dirs[ray]
+
+    # labels, reflectivity and incidence
+    labels = np.zeros(len(ray), np.uint32)
+    refl = np.zeros(len(ray))
+    cos_inc = np.ones(len(ray))
+    c, s = np.cos(yaw_rad), np.sin(yaw_rad)
+    p_world = origin_world + (
+        t[:, None] * np.stack([c * d_lidar[:, 0] - s * d_lidar[:, 1],
+                               s * d_lidar[:, 0] + c * d_lidar[:, 1], d_lidar[:, 2]], axis=1)
+    )
+    g = ~from_prim
+    if g.any():
+        gx, gy = p_world[g, 0], p_world[g, 1]
+        labels[g] = terrain.labels(gx, gy)
+        refl[g] = terrain.reflectivity(gx, gy, labels[g])
+        delta = 0.1
+        h0 = terrain.height(gx, gy)
+        dzdx = (terrain.height(gx + delta, gy) - h0) / delta
+        dzdy = (terrain.height(gx, gy + delta) - h0) / delta
+        d_world = (p_world[g] - origin_world) / t[g, None]
+        normal = np.stack([-dzdx, -dzdy, np.ones_like(dzdx)], axis=1)
+        cos_inc[g] = np.abs(np.einsum("ij,ij->i", normal, d_world)) / np.linalg.norm(normal, axis=1)
+    if from_prim.any():
+        pidx = p_prim[ray[from_prim]]
+        labels[from_prim] = primitives.label[pidx]
+        refl[from_prim] = primitives.reflectivity[pidx]
+        cos_inc[from_prim] = _primitive_incidence(
+            primitives, pidx, p_world[from_prim], (p_world[from_prim] - origin_world)
+            / t[from_prim, None],
+        )
+
+    # visibility before dropout, for KITTI's occlusion states
+    vis_inst = (labels[from_prim] >> INSTANCE_SHIFT).astype(np.int64)
+    visible = np.bincount(vis_inst, minlength=int(inst_ids.max(initial=0)) + 1)
+    rays_visible = visible[inst_ids] if len(inst_ids) else np.zeros(0, np.int64)
+    del hit_pairs_inst
+
+    # noise, dropout, intensity
+    r_frac = t / sensor.max_range_m
+    keep_p = 1.0 - (sensor.dropout + 0.08 * r_frac**2 + 0.25 * (refl < 0.08))
+    keep = rng.random(len(t)) < keep_p
+    t_noisy = t + rng.normal(0.0, sensor.range_noise_m, len(t))
+    intensity = refl * (0.25 + 0.75 * cos_inc) * (1.0 - 0.35 * r_frac)
+    intensity = np.clip(intensity + rng.normal(0.0, 0.01, len(t)), 0.0, 0.99)
+    xyz = d_lidar * t_noisy[:, None]
+    points = np.concatenate([xyz, intensity[:, None]], axis=1)[keep].astype(np.float32)
+    del n_beams, n_cols, n_rays
+    return Scan(
+        points=points, labels=labels[keep], instance_ids=inst_ids,
+        rays_unoccluded=unoccluded, rays_visible=rays_visible.astype(np.int64),
+    )
+
+
+def _cast_terrain(
+    sensor: Hdl64e, terrain: Terrain, origin: np.ndarray, yaw_rad: float
+) -> np.ndarray:
+    """Slant range of each ray's first ground hit, shape (R,), ``inf`` where none."""
+    rho = _range_samples(sensor.max_range_m)
+    n_j = len(rho)
+    az = sensor.azimuths_rad() + yaw_rad
+    ca, sa = np.cos(az), np.sin(az)
+    x = origin[0] + ca[:, None] * rho[None, :]
+    y = origin[1] + sa[:, None] * rho[None, :]
+    phi = np.arctan2(terrain.height(x, y) - origin[2], rho[None, :])  # (K, J)
+    running = np.maximum.accumulate(phi, axis=1)
+    n_cols = len(az)
+    offset = 4.0 * np.arange(n_cols)  # rows stay apart: |phi| < pi / 2
+    flat = (running + offset[:, None]).ravel()
+    el = sensor.elevation_rad
+    queries = (el[None, :] + offset[:, None]).ravel()  # (K * B,), ray c * B + b
+    j = np.searchsorted(flat, queries, side="left") - np.repeat(np.arange(n_cols) * n_j, len(el))
+    t = np.full(len(queries), np.inf)
+    ok = j < n_j
+    ray = np.flatnonzero(ok)
+    j = j[ok]
+    col = ray // len(el)
+    tan_e = np.tan(el[ray % len(el)])
+    lo = np.where(j > 0, rho[np.maximum(j - 1, 0)], 0.3)
+    hi = rho[j]
+    cx, cy = ca[col], sa[col]
+
+    def f(r):
+        return origin[2] + r * tan_e - terrain.height(origin[0] + r * cx, origin[1] + r * cy)
+
+    f_lo, f_hi = f(lo), f(hi)
+    for _ in range(6):
+        mid = 0.5 * (lo + hi)
+        f_mid = f(mid)
+        above = f_mid > 0
+        lo = np.where(above, mid, lo)
+        f_lo = np.where(above, f_mid, f_lo)
+        hi = np.where(above, hi, mid)
+        f_hi = np.where(above, f_hi, f_mid)
+    denom = f_lo - f_hi
+    frac = np.where(denom > 1e-9, f_lo / np.where(denom > 1e-9, denom, 1.0), 1.0)
+    r_hit = lo + np.clip(frac, 0.0, 1.0) * (hi - lo)
+    t[ray] = r_hit / np.cos(el[ray % len(el)])
+    return t
+
+
+def _cast_primitives(
+    sensor: Hdl64e, dirs: np.ndarray, prims: Primitives, origin: np.ndarray, yaw_rad: float
+):
+    """Nearest primitive hit per ray.
+
+    Returns
+    -------
+    t : ndarray of shape (R,)
+        Slant range to the nearest primitive (``inf`` where none).
+    winner : ndarray of shape (R,), int64
+        Index of that primitive (-1 where none).
+    instance_ids, unoccluded : ndarray of shape (I,)
+        Instances met by any ray, and how many rays meet each.
+    pair_instance : ndarray
+        Instance of every hit pair (for callers that want more statistics).
+    """
+    n_rays = len(dirs)
+    t_best = np.full(n_rays, np.inf)
+    winner = np.full(n_rays, -1, np.int64)
+    empty = np.zeros(0, np.int64)
+    if len(prims) == 0:
+        return t_best, winner, empty, empty, empty
+    n_beams, n_cols = sensor.n_beams, sensor.azimuth_steps
+    c, s = np.cos(yaw_rad), np.sin(yaw_rad)
+    rel = prims.center - origin
+    centre = np.stack([c * rel[:, 0] + s * rel[:, 1], -s * rel[:, 0] + c * rel[:, 1], rel[:, 2]], 1)
+    yaw = prims.yaw - yaw_rad
+    half = prims.half
+    r_xy = np.hypot(half[:, 0], half[:, 1])
+    rho_c = np.hypot(centre[:, 0], centre[:, 1])
+    near = rho_c - r_xy < sensor.max_range_m
+    idx = np.flatnonzero(near)
+    if len(idx) == 0:
+        return t_best, winner, empty, empty, empty
+    centre, yaw, half, r_xy, rho_c = centre[idx], yaw[idx], half[idx], r_xy[idx], rho_c[idx]
+
+    # azimuth sector from the footprint's corners (exact for a convex footprint)
+    az_c = np.arctan2(centre[:, 1], centre[:, 0])
+    cy_, sy_ = np.cos(yaw), np.sin(yaw)
+    sx = np.array([1, 1, -1, -1])[None, :] * half[:, :1]
+    sy = np.array([1, -1, 1, -1])[None, :] * half[:, 1:2]
+    corner_x = centre[:, :1] + cy_[:, None] * sx - sy_[:, None] * sy
+    corner_y = centre[:, 1:2] + sy_[:, None] * sx + cy_[:, None] * sy
+    rel_az = np.angle(np.exp(1j * (np.arctan2(corner_y, corner_x) - az_c[:, None])))
+    inside = rho_c <= r_xy
+    step = 2 * np.pi / n_cols
+    u_lo = np.ceil((az_c + rel_az.min(1) + np.pi) / step - 0.5).astype(np.int64)
+    u_hi = np.floor((az_c + rel_az.max(1) + np.pi) / step - 0.5).astype(np.int64)
+    u_lo = np.where(inside, 0, u_lo)
+    u_hi = np.where(inside, n_cols - 1, u_hi)
+    n_c = np.clip(u_hi - u_lo + 1, 0, n_cols)
+
+    # elevation band, conservative over the footprint's ranges
+    rho_min = np.maximum(rho_c - r_xy, 0.05)
+    rho_max = rho_c + r_xy
+    z_top = centre[:, 2] + half[:, 2]
+    z_bot = centre[:, 2] - half[:, 2]
+    e_hi = np.arctan2(z_top, np.where(z_top > 0, rho_min, rho_max))
+    e_lo = np.arctan2(z_bot, np.where(z_bot < 0, rho_min, rho_max))
+    b_lo = np.searchsorted(sensor.elevation_rad, e_lo, side="left")
+    b_hi = np.searchsorted(sensor.elevation_rad, e_hi, side="right")
+    n_b = np.maximum(b_hi - b_lo, 0)
+
+    # ray x primitive pairs
+    n_pairs = n_c * n_b
+    total = int(n_pairs.sum())
+    if total == 0:
+        return t_best, winner, empty, empty, empty
+    pp = np.repeat(np.arange(len(idx)), n_pairs)
+    local = np.arange(total) - np.repeat(np.cumsum(n_pairs) - n_pairs, n_pairs)
+    nb_p = n_b[pp]
+    col = (u_lo[pp] + local // nb_p) % n_cols
+    beam = b_lo[pp] + local % nb_p
+    ray = col * n_beams + beam
+    d = dirs[ray]
+    cp, sp = cy_[pp], sy_[pp]
+    # into the primitive's frame, then scaled to the unit shape
+    dl = np.stack([cp * d[:, 0] + sp * d[:, 1], -sp * d[:, 0] + cp * d[:, 1], d[:, 2]], 1)
+    oc = -centre
+    ol = np.stack([cy_ * oc[:, 0] + sy_ * oc[:, 1], -sy_ * oc[:, 0] + cy_ * oc[:, 1], oc[:, 2]], 1)
+    inv_half = 1.0 / half
+    ol = (ol * inv_half)[pp]
+    dl = dl * inv_half[pp]
+    kind = prims.kind[idx][pp]
+    t_in, t_out = _unit_intervals(ol, dl, kind)
+    hit = (t_in <= t_out) & (t_in > 1e-3)
+    ray, t_in, pp = ray[hit], t_in[hit], pp[hit]
+    np.minimum.at(t_best, ray, t_in)
+    win = t_in == t_best[ray]
+    winner[ray[win]] = idx[pp[win]]
+    inst = (prims.label[idx][pp] >> INSTANCE_SHIFT).astype(np.int64)
+    actor = inst > 0
+    keys = np.unique(ray[actor] * 65536 + inst[actor])
+    pair_inst = keys % 65536
+    instance_ids, unoccluded = np.unique(pair_inst, return_counts=True)
+    return t_best, winner, instance_ids, unoccluded.astype(np.int64), pair_inst
+
+
+def _unit_intervals(o: np.ndarray, d: np.ndarray, kind: np.ndarray):
+    """Entry and exit ``t`` of rays ``o + t d`` through unit cubes, cylinders and spheres."""
+    slab = _SLAB_AXES[kind]
+    quad = _QUAD_AXES[kind]
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        d_safe = np.where(np.abs(d) < 1e-12, 1e-12, d)
+        t1 = (-1.0 - o) / d_safe
+        t2 = (1.0 - o) / d_safe
+        lo = np.where(slab > 0, np.minimum(t1, t2), -np.inf).max(1)
+        hi = np.where(slab > 0, np.maximum(t1, t2), np.inf).min(1)
+        a = (quad * d * d).sum(1)
+        b = 2.0 * (quad * o * d).sum(1)
+        cc = (quad * o * o).sum(1) - 1.0
+        has_quad = quad.any(1)
+        disc = b * b - 4.0 * a * cc
+        root = np.sqrt(np.maximum(disc, 0.0))
+        a_safe = np.where(a > 1e-12, a, 1.0)
+        q_lo = np.where(disc >= 0, (-b - root) / (2 * a_safe), np.inf)
+        q_hi = np.where(disc >= 0, (-b + root) / (2 * a_safe), -np.inf)
+        parallel = has_quad & (a <= 1e-12)
+        q_lo = np.where(parallel, np.where(cc <= 0, -np.inf, np.inf), q_lo)
+        q_hi = np.where(parallel, np.where(cc <= 0, np.inf, -np.inf), q_hi)
+        lo = np.where(has_quad, np.maximum(lo, q_lo), lo)
+        hi = np.where(has_quad, np.minimum(hi, q_hi), hi)
+    return lo, hi
+
+
+def _primitive_incidence(
+    prims: Primitives, pidx: np.ndarray, p_world: np.ndarray, d_world: np.ndarray
+) -> np.ndarray:
+    """|cos| of the angle between each ray and the surface normal at its hit."""
+    c, s = np.cos(prims.yaw[pidx]), np.sin(prims.yaw[pidx])
+    rel = p_world - prims.center[pidx]
+    q = np.stack([c * rel[:, 0] + s * rel[:, 1], -s * rel[:, 0] + c * rel[:, 1], rel[:, 2]], 1)
+    half = prims.half[pidx]
+    q = q / half
+    kind = prims.kind[pidx]
+    slab = _SLAB_AXES[kind]
+    quad = _QUAD_AXES[kind]
+    # a slab face binds where its coordinate reaches +-1; otherwise the curved surface does
+    on_face = slab * (np.abs(q) >= 1.0 - 1e-4)
+    face_axis = np.argmax(np.where(slab > 0, np.abs(q), -1.0), axis=1)
+    face_n = np.zeros_like(q)
+    face_n[np.arange(len(q)), face_axis] = np.sign(q[np.arange(len(q)), face_axis])
+    use_face = (kind == BOX) | on_face.any(1)
+    n_unit = np.where(use_face[:, None], face_n, quad * q)
+    n_local = n_unit / half
+    n_world = np.stack([c * n_local[:, 0] - s * n_local[:, 1],
+                        s * n_local[:, 0] + c * n_local[:, 1], n_local[:, 2]], 1)
+    norm = np.linalg.norm(n_world, axis=1)
+    norm = np.where(norm > 0, norm, 1.0)
+    return np.clip(np.abs(np.einsum("ij,ij->i", n_world, d_world)) / norm, 0.0, 1.0)
