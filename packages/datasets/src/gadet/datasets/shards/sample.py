@@ -9,6 +9,10 @@ A sample is a dict of bytes keyed by member extension (CONTRACTS.md, "Helper sha
                        "track_id"}
     meta.json         {"source", "drive", "frame_id", "timestamp_s", "fov", "calib",
                        "format_version", "extras"}
+
+``extras`` keeps the frame's arrays (with their dtype), numbers, strings and flat lists of them;
+other objects (such as KITTI object's ``kitti_objects``, which the boxes, meta and calib
+determine) are left out.
     point_labels.npy  uint32 (N,), only when the frame has per-point labels
 
 JSON has no NaN: NaN floats are written as ``null`` and read back as NaN. Encoding is
@@ -122,13 +126,14 @@ def _extras_to_json(extras: Mapping) -> dict:
         value = extras[name]
         if isinstance(value, np.ndarray):
             out[name] = {"dtype": value.dtype.str, "data": _nan_to_none(value.tolist())}
-        elif isinstance(value, (bool, int, float, str)) or value is None:
-            out[name] = _nan_to_none(value)
-        else:
-            raise ValueError(
-                f"Frame.extras[{name!r}] is a {type(value).__name__}; shards store only arrays, "
-                "numbers and strings"
-            )
+        elif isinstance(value, (bool, int, float, str, np.number)) or value is None:
+            out[name] = _nan_to_none(value.item() if isinstance(value, np.number) else value)
+        elif isinstance(value, (tuple, list)) and all(
+            isinstance(v, (bool, int, float, str)) for v in value
+        ):
+            out[name] = _nan_to_none(list(value))
+        # anything else (e.g. KITTI object's "kitti_objects", which boxes + meta + calib
+        # determine) is not stored
     return out
 
 

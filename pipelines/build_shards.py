@@ -1,0 +1,127 @@
+#!/usr/bin/env python
+"""Build a shard set: webdataset tars, MCAP, a parquet index, a GT database and a manifest.
+
+Usage::
+
+    build_shards.py --source {kitti-object,kitti-raw,semantickitti,synthetic} --root DIR --out DIR
+                    [--split NAME | --split-file F] [--mcap] [--workers N] [--part I/N]
+                    [--shard-size-mb MB] [--verify]
+    build_shards.py --verify --out DIR                  # check an existing shard set only
+    build_shards.py merge --out DIR PART_DIR [PART_DIR ...]
+
+``--source synthetic`` reads a folder written by pipelines/simulate.py in kitti-raw layout (every
+drive under --root), ``kitti-raw`` every drive under --root, ``semantickitti`` every sequence under
+``--root/sequences``; ``kitti-object`` reads ``--root/training``, all frames or the ids of
+``--root/ImageSets/NAME.txt`` (``--split NAME``) or of ``--split-file F``. The split name (used
+in the shard names) is NAME, the split file's stem, ``training`` (kitti-object) or ``all``.
+
+A rerun resumes: files that verify against the manifest are kept, the rest rebuilt. ``--part I/N``
+(I from 0) builds one of N disjoint parts (by drive; by frame ranges for kitti-object) with its
+own ``manifest.part-I-of-N.json``; ``merge`` joins the parts (in place when --out is a part dir).
+Exit status: 0 ok, 1 verification failed, 2 bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from gadet.datasets.shards import build_shards, merge_parts, open_source, verify_shards
+from gadet.datasets.shards.build import DEFAULT_SHARD_SIZE_MB
+from gadet.datasets.shards.sources import SOURCES
+
+
+def parse_part(text: str) -> tuple[int, int]:
+    try:
+        i, n = (int(v) for v in text.split("/"))
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(f"--part must be I/N (e.g. 0/4), got {text!r}") from err
+    if not (n >= 1 and 0 <= i < n):
+        raise argparse.ArgumentTypeError(f"--part I/N needs 0 <= I < N, got {text!r}")
+    return i, n
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument("--source", choices=SOURCES)
+    p.add_argument("--root", type=Path, help="the source folder")
+    p.add_argument("--out", type=Path, required=True, help="the shard set folder")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--split", help="split name (kitti-object: reads ImageSets/NAME.txt)")
+    g.add_argument("--split-file", type=Path, help="kitti-object: a file of frame ids")
+    p.add_argument("--mcap", action="store_true", help="also write MCAP files for Foxglove")
+    p.add_argument("--workers", type=int, default=1)
+    p.add_argument("--part", type=parse_part, default=None, metavar="I/N")
+    p.add_argument("--shard-size-mb", type=float, default=DEFAULT_SHARD_SIZE_MB)
+    p.add_argument("--verify", action="store_true", help="re-hash and decode everything")
+    p.add_argument("--no-progress", action="store_true")
+    return p
+
+
+def merge_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="build_shards.py merge", description="Join --part builds.")
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("parts", type=Path, nargs="+", help="folders holding manifest.part-I-of-N.json")
+    return p
+
+
+def split_name(args) -> str:
+    if args.split:
+        return args.split
+    if args.split_file:
+        return args.split_file.stem
+    return "training" if args.source == "kitti-object" else "all"
+
+
+def verify(out: Path, manifest_name: str = "manifest.json") -> int:
+    report = verify_shards(out, manifest_name=manifest_name)
+    for err in report.errors:
+        print(f"verify: {err}", file=sys.stderr)
+    print(
+        f"verify {out}: {report.n_files} files, {report.n_samples} samples: "
+        + ("ok" if report.ok else f"{len(report.errors)} problems")
+    )
+    return 0 if report.ok else 1
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    try:
+        if argv[:1] == ["merge"]:
+            args = merge_parser().parse_args(argv[1:])
+            path = merge_parts(args.out, args.parts)
+            print(f"merged {len(args.parts)} part folders into {path}")
+            return verify(args.out)
+        args = build_parser().parse_args(argv)
+        if args.source is None:
+            if not args.verify:
+                build_parser().error("--source and --root are needed to build (or give --verify)")
+            return verify(args.out)
+        if args.root is None:
+            build_parser().error("--root is needed with --source")
+        source = open_source(args.source, args.root, split=args.split, split_file=args.split_file)
+        res = build_shards(
+            source,
+            args.out,
+            split=split_name(args),
+            shard_size_mb=args.shard_size_mb,
+            mcap=args.mcap,
+            workers=args.workers,
+            part=args.part,
+            progress=not args.no_progress,
+        )
+        print(
+            f"built {res.n_units_built} units ({res.n_frames_built} frames), kept "
+            f"{res.n_units_skipped} that verified; manifest {res.manifest_path}"
+        )
+        if args.verify:
+            return verify(args.out, res.manifest_path.name)
+        return 0
+    except ValueError as err:
+        print(f"build_shards: error: {err}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,182 @@
+"""pipelines/build_shards.py end to end on the 9 real KITTI object frames (and bad input)."""
+
+from __future__ import annotations
+
+import importlib.util
+import io
+import json
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+import webdataset as wds
+
+from gadet.datasets.kitti.object import KittiObjectDataset
+from gadet.datasets.shards import load_manifest, read_gt_database, read_mcap_points, sample_to_frame
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+KITTI_OBJECT = REPO_ROOT.parent / "shared" / "data" / "kitti_object"
+
+
+def load_pipeline():
+    spec = importlib.util.spec_from_file_location(
+        "build_shards", REPO_ROOT / "pipelines" / "build_shards.py"
+    )
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def count_in_box(points: np.ndarray, box: np.ndarray) -> int:
+    """An independent count: rotate into the box frame by a rotation matrix, compare half sizes."""
+    yaw = float(box[6])
+    rot = np.array([[np.cos(yaw), np.sin(yaw)], [-np.sin(yaw), np.cos(yaw)]])
+    local = (points[:, :2].astype(np.float64) - box[:2]) @ rot.T
+    dz = points[:, 2].astype(np.float64) - box[2]
+    inside = (
+        (np.abs(local[:, 0]) <= box[3] / 2)
+        & (np.abs(local[:, 1]) <= box[4] / 2)
+        & (np.abs(dz) <= box[5] / 2)
+    )
+    return int(inside.sum())
+
+
+@pytest.fixture(scope="module")
+def kitti_build(tmp_path_factory):
+    out = tmp_path_factory.mktemp("kitti_shards")
+    rc = load_pipeline().main(
+        [
+            "--source",
+            "kitti-object",
+            "--root",
+            str(KITTI_OBJECT),
+            "--out",
+            str(out),
+            "--mcap",
+            "--workers",
+            "2",
+            "--shard-size-mb",
+            "0.9",
+            "--verify",
+            "--no-progress",
+        ]
+    )
+    assert rc == 0
+    return out
+
+
+def test_kitti_shards_equal_source_with_plain_webdataset(kitti_build):
+    ds = KittiObjectDataset(KITTI_OBJECT)
+    shards = sorted(str(p) for p in (kitti_build / "shards").glob("*.tar"))
+    assert len(shards) >= 3  # ~20k points x 16 B per frame: a 0.9 MB target holds 2 frames
+    samples = list(wds.WebDataset(shards, shardshuffle=False))
+    assert [s["__key__"] for s in samples] == [f"kitti-object____{i:06d}" for i in range(9)]
+    for s in samples:
+        src = ds[s["__key__"].rsplit("__", 1)[-1]]
+        np.testing.assert_array_equal(np.load(io.BytesIO(s["points.npy"])), src.points)
+        f = sample_to_frame(s)
+        np.testing.assert_array_equal(f.boxes, src.boxes)
+        assert f.names == src.names and f.fov == "camera"
+        assert f.calib == src.calib
+        np.testing.assert_array_equal(f.meta.bbox_2d, src.meta.bbox_2d)
+        assert json.loads(s["meta.json"])["format_version"] == 1
+    man = load_manifest(kitti_build)
+    assert man.complete and man.splits["training"]["n_samples"] == 9
+    assert man.splits["training"]["frames_per_shard"] == 2
+
+
+def test_kitti_mcap_decodes_to_same_points(kitti_build):
+    ds = KittiObjectDataset(KITTI_OBJECT)
+    clouds = read_mcap_points(kitti_build / "mcap" / "training.mcap")
+    assert [t for t, _ in clouds] == [i * 100_000_000 for i in range(9)]  # no timestamps: 10 Hz
+    for (_t, pts), fid in zip(clouds, ds.frame_ids, strict=True):
+        np.testing.assert_array_equal(pts, ds[fid].points)
+
+
+def test_mcap_schemas_are_foxglove(kitti_build):
+    from mcap.reader import make_reader
+
+    with open(kitti_build / "mcap" / "training.mcap", "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        header = reader.get_header()
+    schemas = {s.name: s.encoding for s in summary.schemas.values()}
+    assert schemas == {"foxglove.PointCloud": "protobuf", "foxglove.SceneUpdate": "protobuf"}
+    topics = {c.topic: c.message_encoding for c in summary.channels.values()}
+    assert topics == {"/velodyne_points": "protobuf", "/boxes": "protobuf"}
+    assert {c.compression for c in summary.chunk_indexes} == {"lz4"}
+    assert header.profile == ""
+
+
+def test_objects_parquet_counts_match_independent_count(kitti_build):
+    ds = KittiObjectDataset(KITTI_OBJECT)
+    objects = pq.read_table(kitti_build / "index" / "objects.parquet").to_pandas()
+    # the 9 label files: object counts per frame straight from the files
+    labels = KITTI_OBJECT / "training" / "label_2"
+    n_rows = [
+        sum(1 for ln in (labels / f"{i:06d}.txt").read_text().splitlines() if ln.strip())
+        for i in range(9)
+    ]
+    assert len(objects) == sum(n_rows)
+    assert objects.groupby("key").size().tolist() == n_rows
+    for key, group in objects.groupby("key"):
+        f = ds[key.rsplit("__", 1)[-1]]
+        want = [count_in_box(f.points, b) for b in f.boxes.astype(np.float64)]
+        assert group["n_points_in_box"].tolist() == want
+    first = objects[objects["key"] == "kitti-object____000000"]
+    assert first["class"].tolist() == ["Pedestrian"]
+    assert set(objects["difficulty"].unique()) <= {-1, 0, 1, 2}
+    assert (objects[objects["class"] == "DontCare"]["difficulty"] == -1).all()
+    db = read_gt_database(kitti_build / "gt_database.parquet")
+    assert len(db) == int((objects["class"] != "DontCare").sum())
+    assert (
+        db.n_points.tolist() == objects[objects["class"] != "DontCare"]["n_points_in_box"].tolist()
+    )
+
+
+def test_rerun_keeps_everything_and_verify_catches_flipped_byte(kitti_build, tmp_path, capsys):
+    pipe = load_pipeline()
+    args = [
+        "--source",
+        "kitti-object",
+        "--root",
+        str(KITTI_OBJECT),
+        "--out",
+        str(kitti_build),
+        "--mcap",
+        "--shard-size-mb",
+        "0.9",
+        "--no-progress",
+    ]
+    before = {p: p.read_bytes() for p in kitti_build.rglob("*") if p.is_file()}
+    assert pipe.main(args) == 0
+    assert "built 0 units" in capsys.readouterr().out
+    assert {p: p.read_bytes() for p in kitti_build.rglob("*") if p.is_file()} == before
+    copy = tmp_path / "copy"
+    for p, data in before.items():
+        (copy / p.relative_to(kitti_build)).parent.mkdir(parents=True, exist_ok=True)
+        (copy / p.relative_to(kitti_build)).write_bytes(data)
+    shard = copy / "shards" / "training-000002.tar"
+    data = bytearray(shard.read_bytes())
+    data[len(data) // 3] ^= 0x40
+    shard.write_bytes(bytes(data))
+    assert pipe.main(["--verify", "--out", str(copy)]) == 1
+    err = capsys.readouterr().err
+    assert "shards/training-000002.tar: sha256" in err
+    assert "training-000000" not in err and "training-000001" not in err
+
+
+def test_wrong_format_source_is_a_clear_error(tmp_path, capsys):
+    pipe = load_pipeline()
+    rc = pipe.main(
+        ["--source", "kitti-raw", "--root", str(KITTI_OBJECT), "--out", str(tmp_path / "o")]
+    )
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert "not a KITTI raw folder" in err and str(KITTI_OBJECT) in err
+    rc = pipe.main(
+        ["--source", "kitti-object", "--root", str(tmp_path), "--out", str(tmp_path / "o")]
+    )
+    assert rc == 2 and "not a KITTI object folder" in capsys.readouterr().err
+    assert not (tmp_path / "o" / "manifest.json").exists()
