@@ -23,9 +23,11 @@ from gadet.models.rpn import RegionProposalNetwork
 from gadet.models.second_stage import RoiHeads
 
 
-@dataclass(frozen=True)
+@dataclass
 class Detections:
     """One frame's detections, by descending score.
+
+    Not frozen: Lightning moves prediction outputs between devices by assigning their fields.
 
     Attributes
     ----------
