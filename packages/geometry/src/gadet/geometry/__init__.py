@@ -12,5 +12,14 @@ This package never imports torch.
 """
 
 from gadet.geometry.grid import BevGrid
+from gadet.geometry.ground import GroundModel, GroundSurface, estimate_ground_surface
+from gadet.geometry.plane import PlaneGround, fit_ransac_plane
 
-__all__ = ["BevGrid"]
+__all__ = [
+    "BevGrid",
+    "GroundModel",
+    "GroundSurface",
+    "PlaneGround",
+    "estimate_ground_surface",
+    "fit_ransac_plane",
+]

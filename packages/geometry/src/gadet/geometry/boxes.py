@@ -270,6 +270,7 @@ def _pair_intersection_area(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def _candidate_pairs(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Index pairs (i, j) whose axis-aligned BEV bounding boxes overlap (strictly)."""
+
     def half_extent(x):
         c, s = np.abs(np.cos(x[:, 6])), np.abs(np.sin(x[:, 6]))
         return 0.5 * (x[:, 3] * c + x[:, 4] * s), 0.5 * (x[:, 3] * s + x[:, 4] * c)

@@ -1,0 +1,443 @@
+"""The local ground surface (paper, section 3.1) and the ground-model interface.
+
+Algorithm (``../shared/DESIGN.md``, "The ground surface"):
+
+1. Bin the points into the BEV grid (0.1 m cells over the region of interest; points outside the
+   region's x/y extent or its z band are ignored) and keep the maximum z of each cell: the height
+   map. Empty cells are invalid.
+2. Min-filter the height map over a square window of ``window_m`` (the method's only parameter),
+   ignoring invalid cells. The result, the ground surface, is a local ground height for every
+   valid cell: under an object, the window reaches past the object's footprint to lower cells, the
+   tops of ground cells.
+3. A point is ground when ``z <= surface(cell) + tolerance_m`` (:meth:`GroundSurface.is_ground`).
+4. :meth:`GroundSurface.fill` grows the valid surface into empty cells (needed for anchors).
+
+Speed. The whole estimate is one binning pass and one separable filter, about 1 to 1.5 ms for a
+120k-point frame on one core (bench/bench_ground.py), against about 14 ms for a naive
+``np.maximum.at`` + ``scipy.ndimage.minimum_filter`` version. Three choices make it so:
+
+- Heights are binned as int16 codes, ``floor((z - z_min) / quantum)`` with
+  ``quantum = (z_max - z_min) / 30000`` (0.2 mm for the default 6 m band, far below the lidar's
+  ~2 cm noise). ``np.maximum.at`` on int16 is fast, and the filter moves half the bytes of float32.
+  Quantisation is monotone, so it commutes with max and min: the surface is exactly the quantised
+  float surface (the torch twin in ``gadet.models.ground`` relies on this).
+- An empty cell holds ``INT16_MIN`` while binning (the identity of max) and becomes ``INT16_MAX``
+  (the identity of min) by one wrapping ``- 1`` over the buffer, so empty cells are ignored by the
+  min filter without a masked pass.
+- The min filter is separable and done by doubling (van Herk-like sparse table: window 1, 2, 4, 8,
+  16, then two overlapping 16-windows make 31), each step one contiguous ``np.minimum`` over the
+  flat, +inf-padded buffer. Along y the flat buffer's row wrap-around only touches padding columns,
+  which are dropped.
+
+Cell assignment uses float32 ``(x - x_min) * (1 / cell_size)`` (shared by binning, look-ups and
+the torch twin, so a point always looks up the cell it was binned in); it can differ from
+:meth:`BevGrid.cell_index` (float64) only for points within float32 rounding of a cell edge.
+"""
+
+from __future__ import annotations
+
+import threading
+from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+from scipy import ndimage
+
+from gadet.geometry.grid import BevGrid
+
+__all__ = [
+    "DEFAULT_WINDOW_M",
+    "DEFAULT_TOLERANCE_M",
+    "GroundModel",
+    "GroundSurface",
+    "estimate_ground_surface",
+    "window_cells",
+    "height_codes_scale",
+]
+
+#: Default min-filter window, metres (19 cells at 0.1 m). Two forces set it. The window must
+#: reach from any cell on an object to a ground cell beside it: its half (0.95 m) covers the
+#: half-width of cars (0.8-0.95 m), and lidar sees larger vehicles mostly from the side, where the
+#: road in front of the side wall is in the window. It must also stay local: the min filter reads
+#: the lowest cell top in the window, so on a slope or beside a ditch or kerb the surface drops
+#: by the height difference within half a window, and ground points there stop passing the
+#: tolerance. On the 9 KITTI frames (bench/results/ground.json, window sweep), 3 m windows keep
+#: the leak under 0.1 % but flat recall falls to 97.6 %; 1.5 m windows reach 99.5 % flat recall
+#: but leak 0.6 %; 1.9 m gives leak 0.23 % and flat recall 99.2 % at the default tolerance.
+DEFAULT_WINDOW_M = 1.9
+
+#: Default tolerance of :meth:`GroundSurface.is_ground`, metres: above the lidar's range noise
+#: (~2 cm) plus the roughness and camber of a road within one window, and below the 0.3 m above
+#: an object's bottom from which the benchmark counts leaks (0.3 m itself doubles the leak).
+DEFAULT_TOLERANCE_M = 0.25
+
+_EMPTY_BIN = np.int16(np.iinfo(np.int16).min)
+_EMPTY = np.int16(np.iinfo(np.int16).max)
+_N_CODES = 30000
+
+
+@runtime_checkable
+class GroundModel(Protocol):
+    """What every ground model offers: the surface and the plane behave the same downstream."""
+
+    def height_at(self, xy: np.ndarray) -> np.ndarray:
+        """Ground height (N,) float, metres, at BEV positions ``xy`` (N, >=2); NaN where unknown."""
+        ...
+
+    def is_ground(self, points: np.ndarray, *, tolerance_m: float) -> np.ndarray:
+        """(N,) bool: which of the points (N, >=3) are ground (``z <= height + tolerance_m``)."""
+        ...
+
+    def height_grid(self, grid: BevGrid) -> np.ndarray:
+        """(n_x, n_y) float32: ground height at the cell centres of ``grid``; NaN where unknown."""
+        ...
+
+
+def window_cells(window_m: float, cell_size_m: float) -> int:
+    """The min filter's half-width ``r`` in cells; the window spans ``2 r + 1`` cells.
+
+    ``r = floor(window_m / (2 cell_size_m))``: an odd cell count of ``window_m / cell_size_m``
+    is kept, an even one is rounded up to the next odd count (3.0 m at 0.1 m: 31 cells).
+
+    Raises
+    ------
+    ValueError
+        When ``window_m`` is smaller than one cell, or not finite.
+    """
+    if not np.isfinite(window_m) or window_m < cell_size_m * (1 - 1e-9):
+        raise ValueError(
+            f"window_m must be at least one cell ({cell_size_m} m) and finite, got {window_m}"
+        )
+    return int(np.floor(window_m / (2.0 * cell_size_m) + 1e-6))
+
+
+def height_codes_scale(grid: BevGrid) -> tuple[np.float32, np.float32]:
+    """The int16 height code's ``(z_min, 1 / quantum)`` as float32, shared with the torch twin.
+
+    ``code = floor((z - z_min) * (1 / quantum))`` for z in the band; the code's height is
+    ``z_min + (code + 0.5) * quantum``.
+    """
+    quantum = (grid.z_max_m - grid.z_min_m) / _N_CODES
+    return np.float32(grid.z_min_m), np.float32(1.0 / quantum)
+
+
+def _xyz(points, what: str) -> np.ndarray:
+    p = np.asarray(points)
+    if p.ndim != 2 or p.shape[1] < 3:
+        raise ValueError(f"{what}: expected points of shape (N, >=3) [x, y, z, ...], got {p.shape}")
+    if p.dtype != np.float32:
+        p = p.astype(np.float32)
+    return p
+
+
+def _float_bits(x: float) -> np.uint32:
+    return np.array(x, dtype=np.float32).view(np.uint32)[()]
+
+
+def _cells(p: np.ndarray, grid: BevGrid) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Per point: cell indices, the height code and the mask of points outside region or band.
+
+    Returns ``i, j`` (N,) int32, ``codes`` (N,) int16 (``floor((z - z_min) / quantum)``) and
+    ``outside`` (N,) bool. Values of i, j and codes are garbage where ``outside``.
+    NaN coordinates come out outside.
+    """
+    n_x, n_y = grid.shape
+    inv = np.float32(1.0 / grid.cell_size_m)
+    z0, inv_q = height_codes_scale(grid)
+    fx = p[:, 0] - np.float32(grid.x_min_m)
+    fx *= inv
+    fy = p[:, 1] - np.float32(grid.y_min_m)
+    fy *= inv
+    fz = p[:, 2] - z0
+    fz *= inv_q
+    # 0 <= f < n in one unsigned compare: non-negative floats order like their bit patterns,
+    # and negative floats (sign bit set) and NaN compare above every bound.
+    outside = fx.view(np.uint32) >= _float_bits(n_x)
+    outside |= fy.view(np.uint32) >= _float_bits(n_y)
+    outside |= fz.view(np.uint32) >= _float_bits(_N_CODES)
+    with np.errstate(invalid="ignore"):  # garbage where outside, never used
+        return fx.astype(np.int32), fy.astype(np.int32), fz.astype(np.int16), outside
+
+
+def _decode(
+    codes: np.ndarray, grid: BevGrid, *, empty: np.ndarray, nan_bits: np.ndarray
+) -> np.ndarray:
+    """Heights (float32, NaN where ``empty``) of the filtered, shifted (code - 1) int16 codes."""
+    z0, inv_q = height_codes_scale(grid)
+    q = np.float32(1.0) / inv_q
+    out = np.empty(codes.shape, dtype=np.float32)
+    np.multiply(codes, q, out=out, casting="unsafe")
+    # a code's height is z0 + (code + 0.5) q; the stored codes are shifted by -1
+    out += z0 + np.float32(1.5) * q
+    # NaN where empty, branch-free: OR-ing the quiet-NaN exponent bits into a float makes it NaN
+    # (a masked copy with a scattered mask costs ten times more).
+    np.multiply(empty, np.int32(0x7FC00000), out=nan_bits)
+    bits = out.view(np.int32)
+    np.bitwise_or(bits, nan_bits, out=bits)
+    return out
+
+
+@dataclass(frozen=True)
+class GroundSurface:
+    """A local ground height per BEV cell (paper, section 3.1).
+
+    Attributes
+    ----------
+    grid : BevGrid
+    height : ndarray of shape (n_x, n_y), float32
+        Ground height in metres (lidar frame); NaN where the cell is invalid (no points, or not
+        yet filled).
+    """
+
+    grid: BevGrid
+    height: np.ndarray
+
+    def __post_init__(self) -> None:
+        if self.height.shape != self.grid.shape:
+            raise ValueError(
+                f"GroundSurface: height must have the grid's shape {self.grid.shape}, "
+                f"got {self.height.shape}"
+            )
+
+    @property
+    def valid(self) -> np.ndarray:
+        """(n_x, n_y) bool: cells with a ground height."""
+        return ~np.isnan(self.height)
+
+    def _lookup(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        i, j, _, outside = _cells(p, self.grid)
+        lin = i * self.grid.shape[1]
+        lin += j
+        np.copyto(lin, 0, where=outside)
+        h = self.height.reshape(-1)[lin]
+        np.copyto(h, np.float32(np.nan), where=outside)
+        return h, outside
+
+    def height_at(self, xy) -> np.ndarray:
+        """Ground height at BEV positions.
+
+        Parameters
+        ----------
+        xy : ndarray of shape (N, >=2)
+            Lidar-frame positions, metres.
+
+        Returns
+        -------
+        ndarray of shape (N,), float32
+            The surface height of each position's cell; NaN outside the region or in invalid cells.
+        """
+        q = np.asarray(xy)
+        if q.ndim != 2 or q.shape[1] < 2:
+            raise ValueError(f"height_at: expected xy of shape (N, >=2), got {q.shape}")
+        p = np.zeros((len(q), 3), dtype=np.float32)
+        p[:, :2] = q[:, :2]
+        p[:, 2] = 0.5 * (self.grid.z_min_m + self.grid.z_max_m)  # any z inside the band
+        return self._lookup(p)[0]
+
+    def is_ground(self, points, *, tolerance_m: float = DEFAULT_TOLERANCE_M) -> np.ndarray:
+        """Which points are ground: ``z <= surface(cell) + tolerance_m``.
+
+        The test is one-sided. The surface is the lowest cell top in the window, so real ground
+        points lie at or just above it, and points below it are ground too (range noise under the
+        cell's max, the far side of a dip); an object's points lie well above it. A two-sided
+        ``|z - s| <= tol`` would only lose such ground points and gains nothing against the leak
+        metric, which counts points well above the ground.
+
+        Parameters
+        ----------
+        points : ndarray of shape (N, >=3)
+        tolerance_m : float
+
+        Returns
+        -------
+        ndarray of shape (N,), bool
+            False for points outside the region or z band, in invalid cells, or with NaN coords.
+        """
+        p = _xyz(points, "is_ground")
+        h, _ = self._lookup(p)
+        return p[:, 2] <= h + np.float32(tolerance_m)
+
+    def fill(self, k_cells: int) -> GroundSurface:
+        """Morphological interpolation: grow the valid surface into empty cells out to k cells.
+
+        Every invalid cell whose Euclidean distance (in cells) to the nearest valid cell is at
+        most ``k_cells`` takes that nearest valid cell's height (the Voronoi, or nearest-neighbour,
+        fill given by the distance transform). The DESIGN takes ``k = d / 2`` with d the anchor's
+        diagonal in cells, so every anchor footprint centred on the filled area has a height.
+
+        Parameters
+        ----------
+        k_cells : int or float
+            ``>= 0``; ``np.inf`` fills every cell (when any cell is valid).
+
+        Returns
+        -------
+        GroundSurface
+            A new surface; valid cells keep their heights.
+        """
+        if not k_cells >= 0:
+            raise ValueError(f"fill: k_cells must be >= 0, got {k_cells}")
+        valid = self.valid
+        if valid.all() or not valid.any() or k_cells == 0:
+            return GroundSurface(self.grid, self.height.copy())
+        dist, (ii, jj) = ndimage.distance_transform_edt(~valid, return_indices=True)
+        filled = self.height[ii, jj]
+        filled[dist > k_cells] = np.nan
+        return GroundSurface(self.grid, filled.astype(np.float32, copy=False))
+
+    def height_grid(self, grid: BevGrid | None = None) -> np.ndarray:
+        """Ground height at each cell centre of ``grid`` (default: the surface's own grid).
+
+        The surface is filled everywhere (``fill(np.inf)``: each empty cell takes its nearest
+        valid cell's height), so anchors and height slices have a ground height in occluded
+        places too. This covers the DESIGN's ``k = d / 2`` fill for any anchor size, and beyond it
+        the nearest valid height is the best local guess. NaN remains only when the surface has no
+        valid cell at all (an empty frame). Centres of ``grid`` outside this surface's region take
+        the nearest cell at the region's edge.
+
+        Returns
+        -------
+        ndarray of shape grid.shape, float32
+        """
+        full = self.fill(np.inf).height
+        if grid is None or grid == self.grid:
+            return full
+        xs, ys = grid.cell_centers()
+        n_x, n_y = self.grid.shape
+        i = np.clip(np.floor((xs - self.grid.x_min_m) / self.grid.cell_size_m), 0, n_x - 1)
+        j = np.clip(np.floor((ys - self.grid.y_min_m) / self.grid.cell_size_m), 0, n_y - 1)
+        return full[np.ix_(i.astype(np.int64), j.astype(np.int64))].astype(np.float32)
+
+
+def estimate_ground_surface(
+    points, grid: BevGrid | None = None, *, window_m: float = DEFAULT_WINDOW_M
+) -> GroundSurface:
+    """Estimate the local ground surface of one frame (paper, section 3.1).
+
+    Parameters
+    ----------
+    points : ndarray of shape (N, >=3)
+        Lidar-frame points, metres (float32 is fastest; other dtypes are converted).
+        Points outside the grid's x/y region or z band are ignored.
+    grid : BevGrid, optional
+        The BEV grid (default ``BevGrid()``: 0.1 m cells over 100 x 60 m, z in [-3, 3) m).
+    window_m : float
+        The min filter's square window edge, metres (see ``DEFAULT_WINDOW_M``; the exact cell
+        count is given by :func:`window_cells`).
+
+    Returns
+    -------
+    GroundSurface
+        Valid exactly in the cells that hold at least one point of the region.
+
+    Raises
+    ------
+    ValueError
+        For points not shaped (N, >=3), a NaN coordinate, or a window smaller than one cell.
+    """
+    grid = BevGrid() if grid is None else grid
+    r = window_cells(window_m, grid.cell_size_m)
+    p = _xyz(points, "estimate_ground_surface")
+    n_x, n_y = grid.shape
+    if len(p) == 0:
+        return GroundSurface(grid, np.full((n_x, n_y), np.nan, dtype=np.float32))
+    i, j, codes, outside = _cells(p, grid)
+    _refuse_non_finite(p)
+
+    # 1. the height map, int16 codes, in a flat buffer padded by r cells of "empty" on each side
+    y_p = n_y + 2 * r
+    size = (n_x + 2 * r) * y_p
+    lin = i * y_p
+    lin += j
+    lin += r * y_p + r
+    np.copyto(lin, size, where=outside)  # outside points go to a spare slot past the grid
+    work = _workspace(n_x, n_y, r)
+    hmap = work.hmap
+    hmap.fill(_EMPTY_BIN)
+    np.maximum.at(hmap, lin, codes)
+    # INT16_MIN - 1 wraps to INT16_MAX: empty cells become the min filter's identity.
+    with np.errstate(over="ignore"):
+        np.subtract(hmap, np.int16(1), out=hmap)
+    hmap = hmap[:size]
+
+    # 2. separable min filter over (2r+1) x (2r+1) cells, by doubling on the flat buffer
+    surf = _min_filter_flat(hmap, window=2 * r + 1, stride=y_p, bufs=work.bufs)
+    surf_codes = surf[: n_x * y_p].reshape(n_x, y_p)[:, :n_y]
+    empty = np.equal(
+        hmap.reshape(n_x + 2 * r, y_p)[r : r + n_x, r : r + n_y], _EMPTY, out=work.empty
+    )
+    return GroundSurface(grid, _decode(surf_codes, grid, empty=empty, nan_bits=work.nan_bits))
+
+
+def _refuse_non_finite(p: np.ndarray) -> None:
+    # A NaN or inf coordinate makes the column sums non-finite: three cheap reductions instead of
+    # an isfinite pass over the (N, 3) block; only then look for the culprit rows.
+    with np.errstate(invalid="ignore", over="ignore"):
+        s = np.float64(np.add.reduce(p[:, 0])) + np.add.reduce(p[:, 1]) + np.add.reduce(p[:, 2])
+    if np.isfinite(s):
+        return
+    bad = np.flatnonzero(~np.isfinite(p[:, :3]).all(axis=1))
+    if len(bad):
+        raise ValueError(
+            "estimate_ground_surface: expected finite point coordinates, got NaN or inf in "
+            f"{len(bad)} points (first at row {bad[0]})"
+        )
+
+
+@dataclass(frozen=True)
+class _Workspace:
+    hmap: np.ndarray  # (size + 1,) int16: padded height map plus a spare slot
+    bufs: tuple[np.ndarray, np.ndarray]  # (size,) int16 each: the filter's ping-pong buffers
+    empty: np.ndarray  # (n_x, n_y) bool
+    nan_bits: np.ndarray  # (n_x, n_y) int32
+
+
+_WORK = threading.local()
+
+
+def _workspace(n_x: int, n_y: int, r: int) -> _Workspace:
+    """Per-thread work buffers, reused from call to call.
+
+    Fresh multi-megabyte arrays are page-faulted in by the kernel on every call, which costs
+    as much as the whole computation; keeping the last grid's buffers avoids it (about 5 MB at
+    the default grid).
+    """
+    key = (n_x, n_y, r)
+    cached = getattr(_WORK, "cache", None)
+    if cached is None or cached[0] != key:
+        size = (n_x + 2 * r) * (n_y + 2 * r)
+        work = _Workspace(
+            hmap=np.empty(size + 1, dtype=np.int16),
+            bufs=(np.empty(size, dtype=np.int16), np.empty(size, dtype=np.int16)),
+            empty=np.empty((n_x, n_y), dtype=bool),
+            nan_bits=np.empty((n_x, n_y), dtype=np.int32),
+        )
+        _WORK.cache = cached = (key, work)
+    return cached[1]
+
+
+def _min_filter_flat(
+    buf: np.ndarray, *, window: int, stride: int, bufs: tuple[np.ndarray, np.ndarray]
+) -> np.ndarray:
+    """Windowed min along the rows (step ``stride``) then along the columns (step 1).
+
+    ``out[p] = min(buf[p + a * stride + b])`` for ``0 <= a, b < window``, for every p whose
+    window lies inside the buffer; the tail of the result past that is garbage.
+    """
+    a = buf  # only read; the steps ping-pong between the two work buffers
+    k = 0
+    for step in (stride, 1):
+        n = len(a)
+        s = 1
+        shifts = []
+        while 2 * s <= window:
+            shifts.append(s)
+            s *= 2
+        if window - s:
+            shifts.append(window - s)  # two overlapping s-windows cover the whole window
+        for sh in shifts:
+            out = bufs[k]
+            np.minimum(a[: n - sh * step], a[sh * step : n], out=out[: n - sh * step])
+            a, k = out, 1 - k
+            n -= sh * step
+    return a
