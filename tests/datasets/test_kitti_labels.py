@@ -137,3 +137,14 @@ def test_writer_refuses_multi_word_class(tmp_path):
                       obj.dimensions, obj.location, obj.rotation_y)
     with pytest.raises(ValueError, match="one word"):
         write_label(tmp_path / "x.txt", [bad])
+
+
+def test_data_format_error_formats_and_pickles():
+    import pickle
+
+    e = DataFormatError("bad thing", path="a/b.txt", line=3)
+    assert str(e) == "a/b.txt:3: bad thing" and isinstance(e, ValueError)
+    assert str(DataFormatError("bad", path="a.bin")) == "a.bin: bad"
+    assert str(DataFormatError("bad")) == "bad"
+    back = pickle.loads(pickle.dumps(e))
+    assert (str(back), back.path, back.line) == (str(e), "a/b.txt", 3)

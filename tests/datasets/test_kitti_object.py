@@ -151,3 +151,25 @@ def test_frame_id_that_does_not_exist(kitti_training):
 def test_not_a_kitti_folder(tmp_path):
     with pytest.raises(DataFormatError, match="velodyne/"):
         KittiObjectDataset(tmp_path)
+
+
+def test_odd_argoverse_scan(shared_data):
+    points = read_velodyne(shared_data / "odd" / "argoverse_in_kitti_format" / "velodyne"
+                           / "000000.bin")
+    assert points.shape == (86185, 4)
+    assert (points[:, 3] == 1.0).all()  # intensity always 1.0
+    assert 210 < np.abs(points[:, :2]).max() < 220  # out to about +-218 m
+
+
+def test_crop_is_idempotent_on_an_already_cropped_frame(shared_data, kitti_training):
+    folder = shared_data / "pointpillars_val_000134"
+    points = read_velodyne(folder / "000134.bin")
+    calib = read_calib(folder / "000134.txt")
+    size = read_image_size(folder / "000134.png")
+    assert points.shape == (19097, 4)
+    np.testing.assert_array_equal(crop_to_camera_fov(points, calib, size), points)
+    reduced = read_velodyne(kitti_training / "velodyne_reduced" / "000003.bin")
+    calib = read_calib(kitti_training / "calib" / "000003.txt")
+    size = read_image_size(kitti_training / "image_2" / "000003.png")
+    np.testing.assert_array_equal(crop_to_camera_fov(reduced, calib, size), reduced)
+    assert crop_to_camera_fov(np.zeros((0, 4), np.float32), calib, size).shape == (0, 4)
