@@ -1,0 +1,215 @@
+"""Ground-aware 3D anchors (paper, section 3.2; ``../shared/DESIGN.md``, "Anchors and features").
+
+Anchors sit on a BEV lattice every ``stride_m`` (0.5 m), with per-class sizes and yaws 0 and pi/2,
+as in AVOD. Their z comes from the ground model (the local surface, or the plane baseline): the
+anchor's bottom rests on the ground height at its centre, so its centre is that height plus h/2.
+Empty anchors are pruned with an integral image (summed-area table) of the per-cell point counts:
+an anchor is kept when its axis-aligned BEV footprint holds at least ``min_points`` points
+(AVOD: 1). The lattice is the same for every frame (fixed order, fixed A); only ``keep`` and z
+change, so batches stack without padding.
+
+Shapes: ``A`` anchors = classes x lattice x (along x) x lattice (along y) x yaws, in that order.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from gadet.geometry.grid import BevGrid
+from gadet.geometry.ground import GroundModel, _cells
+from gadet.geometry.plane import DEFAULT_SENSOR_HEIGHT_M
+
+__all__ = ["AnchorSet", "anchor_lattice", "generate_anchors", "point_count_integral"]
+
+
+@dataclass(frozen=True)
+class AnchorSet:
+    """The anchors of one frame.
+
+    Attributes
+    ----------
+    boxes : ndarray of shape (A, 7), float32
+        ``[x, y, z, l, w, h, yaw]``, z = ground height at the centre + h/2.
+    class_index : ndarray of shape (A,), int64
+        Index into the ``sizes`` mapping's order.
+    keep : ndarray of shape (A,), bool
+        Whether the anchor's BEV footprint holds at least ``min_points`` points.
+    """
+
+    boxes: np.ndarray
+    class_index: np.ndarray
+    keep: np.ndarray
+
+    def __post_init__(self) -> None:
+        a = len(self.boxes)
+        if self.boxes.shape != (a, 7) or self.class_index.shape != (a,) or self.keep.shape != (a,):
+            raise ValueError(
+                "AnchorSet: expected boxes (A, 7), class_index (A,), keep (A,), got "
+                f"{self.boxes.shape}, {self.class_index.shape}, {self.keep.shape}"
+            )
+
+
+def _check_sizes(sizes: Mapping[str, Sequence[float]]) -> np.ndarray:
+    if not isinstance(sizes, Mapping) or len(sizes) == 0:
+        raise ValueError(f"sizes: expected a non-empty mapping class -> (l, w, h), got {sizes!r}")
+    lwh = np.array([tuple(v) for v in sizes.values()], dtype=np.float64)
+    if lwh.ndim != 2 or lwh.shape[1] != 3 or not np.all(lwh > 0):
+        raise ValueError(f"sizes: expected positive (l, w, h) per class, got {dict(sizes)!r}")
+    return lwh
+
+
+def _lattice_centres(grid: BevGrid, stride_m: float) -> tuple[np.ndarray, np.ndarray]:
+    if not stride_m > 0:
+        raise ValueError(f"stride_m must be > 0, got {stride_m}")
+    n_x = int(np.floor((grid.x_max_m - grid.x_min_m) / stride_m + 1e-6))
+    n_y = int(np.floor((grid.y_max_m - grid.y_min_m) / stride_m + 1e-6))
+    xs = grid.x_min_m + (np.arange(n_x) + 0.5) * stride_m
+    ys = grid.y_min_m + (np.arange(n_y) + 0.5) * stride_m
+    return xs, ys
+
+
+def anchor_lattice(
+    grid: BevGrid,
+    sizes: Mapping[str, Sequence[float]],
+    *,
+    stride_m: float = 0.5,
+    yaws_rad: Sequence[float] = (0.0, np.pi / 2),
+) -> tuple[np.ndarray, np.ndarray]:
+    """The frame-independent anchor lattice, with z = 0.
+
+    Parameters
+    ----------
+    grid : BevGrid
+        Anchor centres lie at ``x_min + (k + 0.5) stride_m`` (and the same along y), inside it.
+    sizes : mapping of class name to (l, w, h)
+        Metres; the mapping's order gives the class index.
+    stride_m : float
+    yaws_rad : sequence of float
+
+    Returns
+    -------
+    boxes : ndarray of shape (A, 7), float32
+        ``A = len(sizes) * n_x * n_y * len(yaws_rad)``, ordered class, x, y, yaw (C order).
+    class_index : ndarray of shape (A,), int64
+    """
+    lwh = _check_sizes(sizes)
+    yaws = np.asarray(yaws_rad, dtype=np.float64).reshape(-1)
+    if len(yaws) == 0:
+        raise ValueError("yaws_rad: expected at least one yaw")
+    xs, ys = _lattice_centres(grid, stride_m)
+    c, x, y, w = np.meshgrid(np.arange(len(lwh)), xs, ys, yaws, indexing="ij")
+    boxes = np.zeros((c.size, 7), dtype=np.float32)
+    boxes[:, 0] = x.ravel()
+    boxes[:, 1] = y.ravel()
+    boxes[:, 3:6] = lwh[c.ravel()]
+    yaw = np.mod(w.ravel() + np.pi, 2 * np.pi) - np.pi
+    boxes[:, 6] = yaw
+    return boxes, c.ravel().astype(np.int64)
+
+
+def point_count_integral(points, grid: BevGrid) -> np.ndarray:
+    """Summed-area table of the per-cell point counts.
+
+    Parameters
+    ----------
+    points : ndarray of shape (N, >=3)
+        Points outside the grid's region or z band are not counted.
+
+    Returns
+    -------
+    ndarray of shape (n_x + 1, n_y + 1), int64
+        ``S[i, j]`` = number of points in cells ``[0, i) x [0, j)``.
+    """
+    p = np.asarray(points)
+    if p.ndim != 2 or p.shape[1] < 3:
+        raise ValueError(f"points: expected shape (N, >=3), got {p.shape}")
+    n_x, n_y = grid.shape
+    i, j, _, outside = _cells(p.astype(np.float32, copy=False), grid)
+    lin = (i.astype(np.int64) * n_y + j)[~outside]
+    counts = np.bincount(lin, minlength=n_x * n_y).reshape(n_x, n_y)
+    table = np.zeros((n_x + 1, n_y + 1), dtype=np.int64)
+    np.cumsum(np.cumsum(counts, axis=0), axis=1, out=table[1:, 1:])
+    return table
+
+
+def footprint_counts(boxes: np.ndarray, table: np.ndarray, grid: BevGrid) -> np.ndarray:
+    """Points within each box's axis-aligned BEV footprint, from a :func:`point_count_integral`.
+
+    A cell counts when its centre lies inside the footprint's x and y extent.
+    """
+    b = np.asarray(boxes, dtype=np.float64)
+    c, s = np.abs(np.cos(b[:, 6])), np.abs(np.sin(b[:, 6]))
+    half_x = 0.5 * (b[:, 3] * c + b[:, 4] * s)
+    half_y = 0.5 * (b[:, 3] * s + b[:, 4] * c)
+    n_x, n_y = grid.shape
+    cs = grid.cell_size_m
+
+    # the cells k whose centre x_min + (k + 0.5) cs lies in [x - hx, x + hx]
+    def span(centre, half, lo_m, n):
+        lo = np.ceil((centre - half - lo_m) / cs - 0.5 - 1e-9)
+        hi = np.floor((centre + half - lo_m) / cs - 0.5 + 1e-9) + 1
+        return np.clip(lo, 0, n).astype(np.int64), np.clip(hi, 0, n).astype(np.int64)
+
+    i0, i1 = span(b[:, 0], half_x, grid.x_min_m, n_x)
+    j0, j1 = span(b[:, 1], half_y, grid.y_min_m, n_y)
+    i1, j1 = np.maximum(i1, i0), np.maximum(j1, j0)
+    return table[i1, j1] - table[i0, j1] - table[i1, j0] + table[i0, j0]
+
+
+def generate_anchors(
+    points,
+    grid: BevGrid,
+    ground: GroundModel,
+    sizes: Mapping[str, Sequence[float]],
+    *,
+    stride_m: float = 0.5,
+    yaws_rad: Sequence[float] = (0.0, np.pi / 2),
+    min_points: int = 1,
+    fallback_ground_z_m: float = -DEFAULT_SENSOR_HEIGHT_M,
+) -> AnchorSet:
+    """The ground-aware anchors of one frame.
+
+    Parameters
+    ----------
+    points : ndarray of shape (N, >=3)
+    grid : BevGrid
+        The BEV grid of the features (the footprint counts use its cells).
+    ground : GroundModel
+        Gives ``height_grid(grid)``: for the surface, the filled surface, so anchors over
+        occluded cells still get a local ground height.
+    sizes : mapping of class name to (l, w, h), metres
+    stride_m, yaws_rad : see :func:`anchor_lattice`
+    min_points : int
+        Keep an anchor when its axis-aligned footprint holds at least this many points (AVOD: 1;
+        0 keeps all).
+    fallback_ground_z_m : float
+        Ground height where the model knows none (an empty frame): KITTI's road, 1.73 m below
+        the sensor. Keeps every anchor finite.
+
+    Returns
+    -------
+    AnchorSet
+    """
+    if min_points < 0:
+        raise ValueError(f"min_points must be >= 0, got {min_points}")
+    boxes, class_index = anchor_lattice(grid, sizes, stride_m=stride_m, yaws_rad=yaws_rad)
+    heights = np.asarray(ground.height_grid(grid), dtype=np.float32)
+    if heights.shape != grid.shape:
+        raise ValueError(
+            f"ground.height_grid(grid) must have shape {grid.shape}, got {heights.shape}"
+        )
+    n_x, n_y = grid.shape
+    ci = np.clip(np.floor((boxes[:, 0] - grid.x_min_m) / grid.cell_size_m), 0, n_x - 1)
+    cj = np.clip(np.floor((boxes[:, 1] - grid.y_min_m) / grid.cell_size_m), 0, n_y - 1)
+    z = heights[ci.astype(np.int64), cj.astype(np.int64)]
+    z = np.where(np.isnan(z), np.float32(fallback_ground_z_m), z)
+    boxes[:, 2] = z + 0.5 * boxes[:, 5]
+    if min_points == 0:
+        keep = np.ones(len(boxes), dtype=bool)
+    else:
+        table = point_count_integral(points, grid)
+        keep = footprint_counts(boxes, table, grid) >= min_points
+    return AnchorSet(boxes=boxes, class_index=class_index, keep=keep)

@@ -1,0 +1,77 @@
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gadet.geometry.bev import bev_features
+from gadet.geometry.grid import BevGrid
+from gadet.geometry.ground import estimate_ground_surface
+from gadet.geometry.plane import PlaneGround
+
+DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data"
+GRID = BevGrid(x_min_m=0, x_max_m=4, y_min_m=-2, y_max_m=2, z_min_m=-3, z_max_m=3, cell_size_m=0.1)
+
+
+def test_hand_worked_cell():
+    ground = PlaneGround.horizontal(-1.7)
+    # one cell (x 1.0-1.1, y 0.0-0.1): heights 0.45 and 0.55 above ground -> slice 1 (0.3-0.8 m)
+    # holds (0.55 - 0.3) / 0.5 = 0.5; 2.2 m -> slice 4 holds (2.2 - 1.8) / 0.5 = 0.8
+    pts = np.array(
+        [
+            [1.05, 0.05, -1.25, 0],
+            [1.05, 0.05, -1.15, 0],
+            [1.05, 0.05, 0.5, 0],
+            [1.05, 0.05, 0.7, 0],  # 2.4 m above ground: above the slices, not counted
+            [1.05, 0.05, -2.0, 0],  # 0.3 m below ground: not counted
+        ],
+        dtype=np.float32,
+    )
+    f = bev_features(pts, GRID, ground)
+    assert f.shape == (6, 40, 40) and f.dtype == np.float32
+    cell = f[:, 10, 20]
+    np.testing.assert_allclose(cell[:5], [0, 0.5, 0, 0, 0.8], atol=1e-5)
+    assert cell[5] == pytest.approx(np.log(4) / np.log(16))  # 3 points in the slice range
+    assert np.count_nonzero(f) == 3  # nothing anywhere else
+
+
+def test_density_saturates_at_15_points():
+    pts = np.tile(np.array([[2.0, 1.0, -1.0, 0]], np.float32), (15, 1))
+    f = bev_features(pts, GRID, PlaneGround.horizontal(-1.7))
+    assert f[5].max() == pytest.approx(1.0)
+    f = bev_features(pts[:7], GRID, PlaneGround.horizontal(-1.7))
+    assert f[5].max() == pytest.approx(np.log(8) / np.log(16))
+
+
+def test_heights_are_measured_from_the_ground():
+    rng = np.random.default_rng(0)
+    pts = np.c_[rng.uniform([0, -2], [4, 2], (3000, 2)), rng.uniform(-2, 1, 3000), np.zeros(3000)]
+    pts = pts.astype(np.float32)
+    a = bev_features(pts, GRID, PlaneGround.horizontal(-1.7))
+    lifted = pts.copy()
+    lifted[:, 2] += 0.5
+    b = bev_features(lifted, GRID, PlaneGround.horizontal(-1.2))
+    np.testing.assert_allclose(a, b, atol=1e-5)
+    assert a.min() >= 0 and a.max() <= 1
+
+
+def test_empty_and_outside_points():
+    f = bev_features(np.zeros((0, 4), np.float32), GRID, PlaneGround.horizontal(-1.7))
+    assert f.shape == (6, 40, 40) and not f.any()
+    far = np.array([[10, 0, -1.0, 0], [1, 5, -1, 0]], np.float32)
+    assert not bev_features(far, GRID, PlaneGround.horizontal(-1.7)).any()
+    with pytest.raises(ValueError, match="n_slices"):
+        bev_features(far, GRID, PlaneGround.horizontal(-1.7), n_slices=0)
+
+
+def test_real_frame_with_the_surface():
+    pts = np.fromfile(DATA / "kitti_object/training/velodyne/000001.bin", np.float32)
+    pts = pts.reshape(-1, 4)
+    grid = BevGrid()
+    f = bev_features(pts, grid, estimate_ground_surface(pts, grid))
+    assert f.shape == (6, 1000, 600)
+    assert f.min() >= 0 and f.max() <= 1
+    # the road lies in the lowest slice (-0.2 to 0.3 m above the surface): most occupied cells
+    # of a street scene hold road points, and cars fill the slices above
+    occupied = f[5] > 0
+    assert (f[0][occupied] > 0).mean() > 0.7
+    assert (f[2][occupied] > 0).mean() > 0.05
