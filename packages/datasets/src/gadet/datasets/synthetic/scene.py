@@ -5,7 +5,7 @@ a car is a body on four wheels set into it plus a narrower cabin; a truck a cab,
 chassis and six wheels; a pedestrian legs, torso, arms and a head; a cyclist a rider on a bike.
 Their sizes follow KITTI's label statistics (Car about 3.9 x 1.6 x 1.53 m). Each shape is built
 in its own frame (x along the heading, z up from the bottom) and its label box is the tight box
-around the union of its primitives.
+around the union of its primitives, grown by 5 cm on the sides and the top for the range noise.
 
 Placement keeps the boxes pure (of the points inside a labelled box, those of other things stay
 out): objects never overlap each other or the clutter, because each moves in its own strip of the
@@ -45,6 +45,9 @@ SEMANTIC = {"Car": 10, "Van": 20, "Truck": 18, "Pedestrian": 30, "Cyclist": 31}
 BICYCLE = 11
 BUILDING, FENCE, POLE, SIGN, TRUNK, VEGETATION = 50, 51, 80, 81, 71, 70
 GROUND_CLEARANCE_M = 0.03
+# label boxes reach this far beyond the shape on the sides and the top, so that the points of
+# its faces, scattered by 2 cm of range noise, stay inside (KITTI's annotated boxes are loose too)
+BOX_MARGIN_M = 0.05
 EGO_LANE_D_M = -LANE_WIDTH_M / 2
 
 
@@ -205,7 +208,8 @@ def actor_poses(world: World, time_s: float) -> tuple[np.ndarray, np.ndarray]:
     Returns
     -------
     boxes_world : ndarray of shape (A, 7)
-        ``[x, y, z, l, w, h, yaw]`` tight boxes in the world frame.
+        ``[x, y, z, l, w, h, yaw]`` label boxes in the world frame: the shape's tight box grown
+        by ``BOX_MARGIN_M`` on the sides and the top, its bottom on the shape's bottom.
     frames : ndarray of shape (A, 4)
         Object frames ``[x, y, z_bottom, yaw]`` (the shape's origin and heading).
     """
@@ -223,8 +227,9 @@ def actor_poses(world: World, time_s: float) -> tuple[np.ndarray, np.ndarray]:
     # ground under the footprint, sampled densely enough that curbs and ramps are caught
     u = np.linspace(0.0, 1.0, 9)
     v = np.linspace(0.0, 1.0, 5)
-    gx = lo[:, 0, None] - 0.05 + (hi[:, 0] - lo[:, 0] + 0.1)[:, None] * u[None, :]
-    gy = lo[:, 1, None] - 0.05 + (hi[:, 1] - lo[:, 1] + 0.1)[:, None] * v[None, :]
+    pad = 2 * BOX_MARGIN_M
+    gx = lo[:, 0, None] - pad + (hi[:, 0] - lo[:, 0] + 2 * pad)[:, None] * u[None, :]
+    gy = lo[:, 1, None] - pad + (hi[:, 1] - lo[:, 1] + 2 * pad)[:, None] * v[None, :]
     fx = np.repeat(gx, len(v), axis=1)
     fy = np.tile(gy, (1, len(u)))
     c, sn = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
@@ -234,7 +239,7 @@ def actor_poses(world: World, time_s: float) -> tuple[np.ndarray, np.ndarray]:
     centre_local = 0.5 * (lo + hi)
     cx = x + np.cos(yaw) * centre_local[:, 0] - np.sin(yaw) * centre_local[:, 1]
     cy = y + np.sin(yaw) * centre_local[:, 0] + np.cos(yaw) * centre_local[:, 1]
-    dims = hi - lo
+    dims = hi - lo + BOX_MARGIN_M * np.array([2.0, 2.0, 1.0])  # the bottom stays put
     boxes = np.stack(
         [cx, cy, z_bottom + lo[:, 2] + dims[:, 2] / 2, dims[:, 0], dims[:, 1], dims[:, 2], yaw],
         axis=1,

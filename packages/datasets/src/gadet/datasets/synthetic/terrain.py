@@ -17,7 +17,8 @@ cross-section, from the centreline outwards on each side::
 - cross-slope: a 2 % crown on the road, plus banking ``beta(s) * d`` (``hilly``: up to +-4 %);
 - curbs of 0.10-0.20 m (``flat``: none), with driveway ramps through them every 40-90 m;
 - sidewalks rising 2 % away from the road, grass verges with small bumps;
-- the far field: embankments (cut or fill slopes) and hills, blended in away from the road.
+- the far field: embankments (cut or fill slopes over 12 m) and hills, blended in away from the
+  road.
 
 ``flat`` stays within about 1 cm of the plane ``z = 0``.
 
@@ -40,6 +41,7 @@ PARKING_WIDTH_M = 2.5
 ROAD_EDGE_M = LANE_WIDTH_M + BIKE_LANE_WIDTH_M + PARKING_WIDTH_M
 RAMP_WIDTH_M = 1.0  # across the road: the ramp climbs the curb over this distance
 _PROFILE_STEP_M = 0.5
+_EMBANKMENT_RUN_M = 12.0  # cut and fill slopes end this far beyond the verge
 
 
 @dataclass(frozen=True)
@@ -78,6 +80,8 @@ class Terrain:
         Amplitude of the verge bumps.
     bump_phase : ndarray of shape (4,)
         Phases of the verge bumps.
+    sidewalk_slope : float
+        Cross-slope of the sidewalks, rising away from the road.
     """
 
     kind: str
@@ -95,6 +99,7 @@ class Terrain:
     hills: np.ndarray
     bump_amplitude_m: float
     bump_phase: np.ndarray
+    sidewalk_slope: float = 0.02
 
     # -- road coordinates --------------------------------------------------------------------
     def road_coordinates(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -145,8 +150,8 @@ class Terrain:
             ramp = self._ramp_mask(s, d)
             step = np.where(ramp, np.clip(beyond / RAMP_WIDTH_M, 0.0, 1.0), step)
         z += curb * step
-        z += 0.02 * np.clip(beyond, 0.0, None) * (beyond < walk)
-        z += 0.02 * walk * (beyond >= walk)
+        z += self.sidewalk_slope * np.clip(beyond, 0.0, None) * (beyond < walk)
+        z += self.sidewalk_slope * walk * (beyond >= walk)
         off_walk = np.clip(beyond - walk, 0.0, None)
         if self.bump_amplitude_m > 0:
             p = self.bump_phase
@@ -155,7 +160,7 @@ class Terrain:
             z += self.bump_amplitude_m * bumps * np.clip(off_walk / 0.5, 0.0, 1.0)
         far = np.clip(off_walk - verge, 0.0, None)
         embank = np.where(left, self.embankment[1], self.embankment[0])
-        z += embank * far
+        z += embank * np.minimum(far, _EMBANKMENT_RUN_M)
         if len(self.hills):
             blend = _smoothstep(far / 15.0)
             wave = np.zeros_like(z)
@@ -259,7 +264,7 @@ def make_terrain(kind: str, *, s_min_m: float, s_max_m: float, rng: np.random.Ge
         grade_nodes, grade_max, bank_max = (35.0, 50.0), 0.10, 0.04
         curve_amp, crown, curbs, bump = 8.0, 0.02, rng.uniform(0.10, 0.20, 2), 0.05
         embank = rng.uniform(-0.15, 0.15, 2)
-        hills = _draw_hills(rng, 3, 0.8, 2.0)
+        hills = _draw_hills(rng, 3, 0.5, 1.5)
     grade = _piecewise_linear(s, grade_nodes, grade_max, rng, alternate=kind == "hilly")
     elevation = np.concatenate([[0.0], np.cumsum(0.5 * (grade[1:] + grade[:-1]) * np.diff(s))])
     elevation -= np.interp(0.0, s, elevation)  # the drive starts at height 0
@@ -279,6 +284,7 @@ def make_terrain(kind: str, *, s_min_m: float, s_max_m: float, rng: np.random.Ge
         banking=banking, crown=crown, curb_height=curbs, sidewalk_width=walks,
         verge_width=verges, embankment=embank, ramps=ramps, hills=hills,
         bump_amplitude_m=bump, bump_phase=rng.uniform(0, 2 * np.pi, 4),
+        sidewalk_slope=0.0 if kind == "flat" else 0.02,
     )
 
 
@@ -293,8 +299,8 @@ def _piecewise_linear(
     while nodes[-1] < s[-1] + spacing[1]:
         nodes.append(nodes[-1] + rng.uniform(*spacing))
     values = rng.uniform(0.4 * magnitude, magnitude, len(nodes))
-    if alternate:
-        values *= np.where(np.arange(len(nodes)) % 2 == 0, 1.0, -1.0) * rng.choice([-1.0, 1.0])
+    if alternate:  # crests and dips: the grade flips sign at most nodes
+        values *= np.cumprod(np.where(rng.random(len(nodes)) < 0.65, -1.0, 1.0))
     else:
         values *= rng.choice([-1.0, 1.0], len(nodes))
     return np.interp(s, np.asarray(nodes), values)
