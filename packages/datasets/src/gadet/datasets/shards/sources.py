@@ -14,6 +14,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from gadet.datasets.frame import Frame
+from gadet.datasets.shards.mcap_writer import POSE_EXTRA
 
 SOURCES = ("kitti-object", "kitti-raw", "semantickitti", "synthetic")
 _DRIVE_RE = re.compile(r"^(?P<date>\d{4}_\d{2}_\d{2})_drive_(?P<drive>\d{4})_sync$")
@@ -111,9 +112,13 @@ class KittiRawSource(FrameSource):
                 "<date>/<date>_drive_<nnnn>_sync/velodyne_points/data/*.bin)"
             )
         self._open: dict = {}
+        self._poses_cache: dict = {}
 
     def __getstate__(self):
-        return {"root": self.root, "name": self.name, "_drives": self._drives, "_open": {}}
+        return {
+            "root": self.root, "name": self.name, "_drives": self._drives, "_open": {},
+            "_poses_cache": {},
+        }
 
     def _drive(self, drive: str):
         if drive not in self._open:
@@ -129,14 +134,24 @@ class KittiRawSource(FrameSource):
     def frame_ids(self, drive: str) -> list[str]:
         return sorted(self._drive(drive).frame_ids)
 
+    def _poses(self, drive: str, calib) -> dict:
+        if drive not in self._poses_cache:
+            from gadet.datasets.shards.oxts import read_oxts_poses
+
+            date, _ = self._drives[drive]
+            t = getattr(calib, "Tr_imu_to_velo", None)
+            self._poses_cache = {drive: read_oxts_poses(self.root / date / drive, T_velo_imu=t)}
+        return self._poses_cache[drive]
+
     def load(self, drive: str, frame_id: str) -> Frame:
-        reader = self._drive(drive)
-        ids = reader.frame_ids
-        index = ids.index(frame_id) if isinstance(ids, list) else list(ids).index(frame_id)
-        frame = reader[index]
+        frame = self._drive(drive)[frame_id]
+        changes = {}
         if frame.source != self.name:
-            frame = dataclasses.replace(frame, source=self.name)
-        return frame
+            changes["source"] = self.name
+        pose = self._poses(drive, frame.calib).get(frame_id)
+        if pose is not None and POSE_EXTRA not in frame.extras:
+            changes["extras"] = {**frame.extras, POSE_EXTRA: pose}
+        return dataclasses.replace(frame, **changes) if changes else frame
 
 
 class SemanticKittiSource(FrameSource):
@@ -172,8 +187,7 @@ class SemanticKittiSource(FrameSource):
         return sorted(self._seq(drive).frame_ids)
 
     def load(self, drive: str, frame_id: str) -> Frame:
-        reader = self._seq(drive)
-        return reader[list(reader.frame_ids).index(frame_id)]
+        return self._seq(drive)[frame_id]
 
 
 class InMemorySource(FrameSource):

@@ -1,0 +1,433 @@
+"""Training augmentation: GT sampling onto free ground, flip, global rotation and global scale
+(paper, section 3.5; the GT database idea is OpenPCDet's, the ground test is the paper's).
+
+OpenPCDet pastes database objects onto one road plane, so on a hill they float or sink. Here a
+candidate placement is accepted only where the *local* ground model says the ground is free:
+
+1. **Azimuth, not translation.** A database object keeps its range from the sensor and is turned
+   about the sensor's z axis to a new azimuth (its yaw turns with it). The sensor then still sees
+   the side of the object that was lit when it was recorded, and its point density still fits
+   its range, which an arbitrary translation would break.
+2. **Ground under the whole footprint.** The footprint is sampled every ``footprint_step_m``
+   (edges included); every sample must have a ground height (a valid surface cell: observed
+   ground, not an occlusion shadow) and the heights must span at most ``max_ground_range_m``
+   (flat enough that the box rests on it).
+3. **Nothing there.** BEV IoU 0 with every existing box and every box placed before it, and no
+   scene point that is *not* ground (``ground.is_ground(..., tolerance_m)``) inside the box.
+4. **z from the local ground.** The box bottom is the local ground height at the footprint's
+   centre: the median z of the scene's ground points over the footprint (grown by 0.25 m a
+   side, within 0.5 m of the model's height there). Fewer than 3 such points (ground not
+   observed), or a 10-90 % height spread above ``max_ground_range_m`` (a curb or a bank that
+   the min-filtered surface smooths away), rejects the placement. On a planar slope the median
+   over a symmetric footprint is the height at its centre, and it reads the ground as measured
+   rather than the min-filtered surface, which sits a few cm low on slopes and reads the road
+   beside a raised sidewalk. A bottom at the centre height is how KITTI and its tracklets label
+   boxes (the bottom centre on the ground), so pasted boxes look like labelled ones; on a slope
+   one end dips into the ground and the other lifts by at most half the footprint's height
+   range, which steps 2 and 4 bound. Taking the maximum over the footprint instead would float
+   every object on a slope by that much.
+5. The scene's ground points inside the pasted box (the ground the object now hides) are removed,
+   and the object's points are added.
+
+Quotas follow OpenPCDet: ``quotas={"Car": 15}`` tops a scene up to 15 cars, so a frame with 4
+cars gets at most 11 more. Every function takes an ``rng``, never changes its inputs, and returns
+the parameters it drew as a frozen dataclass, so that a run can be logged and replayed.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from gadet.geometry.boxes import flip_y, iou_bev, points_in_boxes, rotate_z, scale, wrap_angle
+
+DEFAULT_FOOTPRINT_STEP_M = 0.2
+DEFAULT_MAX_GROUND_RANGE_M = 0.25
+DEFAULT_GROUND_TOLERANCE_M = 0.2
+DEFAULT_TRIES_PER_OBJECT = 8
+MIN_GROUND_POINTS = 3
+MAX_BOTTOM_SEARCH_M = 0.5
+FOOTPRINT_MARGIN_M = 0.25
+
+
+@dataclass(frozen=True)
+class SampledObjects:
+    """What :func:`sample_ground_truth` pasted; arrays have length K (objects placed).
+
+    Attributes
+    ----------
+    database_index : ndarray of shape (K,), int64
+        Which database entries were placed, in placement order.
+    boxes : ndarray of shape (K, 7), float32
+        Their boxes in the scene, lidar frame.
+    names : tuple of str
+    rotation_rad : ndarray of shape (K,), float64
+        The turn about the sensor's z axis that took each object to its new azimuth.
+    ground_height_m : ndarray of shape (K,), float64
+        The local ground height under each box centre (the box bottom).
+    n_points_added : int
+    n_points_removed : int
+        Scene (ground) points removed from inside the pasted boxes.
+    n_tries : int
+        Candidate placements tested in all.
+    n_rejected : dict of str to int
+        Why the others failed: ``"ground"`` (footprint not all ground, or too uneven),
+        ``"overlap"`` (BEV IoU > 0 with a box) and ``"occupied"`` (a non-ground point inside).
+    """
+
+    database_index: np.ndarray
+    boxes: np.ndarray
+    names: tuple[str, ...]
+    rotation_rad: np.ndarray
+    ground_height_m: np.ndarray
+    n_points_added: int
+    n_points_removed: int
+    n_tries: int
+    n_rejected: dict
+
+
+@dataclass(frozen=True)
+class FlipParams:
+    """Whether :func:`random_flip` mirrored the scene across the x-z plane (``y -> -y``)."""
+
+    flipped: bool
+
+
+@dataclass(frozen=True)
+class RotationParams:
+    """The angle :func:`random_rotation` turned the scene by, CCW about +z, radians."""
+
+    angle_rad: float
+
+
+@dataclass(frozen=True)
+class ScaleParams:
+    """The factor :func:`random_scale` scaled the scene by, about the sensor origin."""
+
+    factor: float
+
+
+def _check_scene(points, boxes) -> tuple[np.ndarray, np.ndarray]:
+    p = np.asarray(points)
+    b = np.asarray(boxes)
+    if p.ndim != 2 or p.shape[1] < 3:
+        raise ValueError(f"points must be (N, >=3), got {p.shape}")
+    if b.ndim != 2 or b.shape[1] != 7:
+        raise ValueError(f"boxes must be (M, 7), got {b.shape}")
+    return p, b
+
+
+def _near_mask(x: np.ndarray, y: np.ndarray, box: np.ndarray) -> np.ndarray:
+    """(N,) bool: points within the BEV square circumscribing the box (a cheap prefilter)."""
+    r = 0.5 * float(np.hypot(box[3], box[4])) + 1e-3
+    return (np.abs(x - np.float32(box[0])) <= r) & (np.abs(y - np.float32(box[1])) <= r)
+
+
+def footprint_samples(boxes: np.ndarray, step_m: float) -> np.ndarray:
+    """BEV sample positions over box footprints, every <= ``step_m`` with the edges included.
+
+    Parameters
+    ----------
+    boxes : ndarray of shape (T, 7)
+        Boxes of one size (the same l and w), e.g. one object at several azimuths.
+
+    Returns
+    -------
+    ndarray of shape (T, S, 2)
+    """
+    l, w = float(boxes[0, 3]), float(boxes[0, 4])
+    nx = max(2, int(np.ceil(l / step_m)) + 1)
+    ny = max(2, int(np.ceil(w / step_m)) + 1)
+    u, v = np.meshgrid(
+        np.linspace(-l / 2, l / 2, nx), np.linspace(-w / 2, w / 2, ny), indexing="ij"
+    )
+    u, v = u.ravel()[None], v.ravel()[None]
+    c, s = np.cos(boxes[:, 6:7]), np.sin(boxes[:, 6:7])
+    x = boxes[:, 0:1] + c * u - s * v
+    y = boxes[:, 1:2] + s * u + c * v
+    return np.stack([x, y], axis=2)
+
+
+def _local_ground(ground, boxes: np.ndarray, *, step_m: float, max_range_m: float) -> np.ndarray:
+    """(T,) ground height at each box centre where its whole footprint is ground and flat
+    enough, NaN elsewhere."""
+    samples = footprint_samples(boxes, step_m)
+    t, n = samples.shape[:2]
+    xy = np.concatenate([samples.reshape(t * n, 2), boxes[:, :2]])
+    h = np.asarray(ground.height_at(xy), np.float64)
+    foot, centre = h[: t * n].reshape(t, n), h[t * n :]
+    with np.errstate(invalid="ignore"):
+        ok = np.all(np.isfinite(foot), axis=1) & np.isfinite(centre)
+        ok &= (np.max(foot, axis=1) - np.min(foot, axis=1)) <= max_range_m
+    return np.where(ok, centre, np.nan)
+
+
+def _bottom_height(
+    ground_pts: np.ndarray,
+    gx: np.ndarray,
+    gy: np.ndarray,
+    box: np.ndarray,
+    model_z: float,
+    *,
+    max_range_m: float,
+) -> float:
+    """The box bottom from the ground points measured under the footprint, or NaN.
+
+    The footprint is grown by ``FOOTPRINT_MARGIN_M`` on each side (so that a pedestrian's small
+    footprint still holds a few lidar returns), and only ground points within
+    ``MAX_BOTTOM_SEARCH_M`` of the model's height ``model_z`` count. NaN (reject) when fewer than
+    ``MIN_GROUND_POINTS`` remain (the ground there is not observed) or when their 10th to 90th
+    percentile heights span more than ``max_range_m`` (too steep or stepped: a curb, a bank).
+    """
+    column = box.copy()
+    column[3] += 2 * FOOTPRINT_MARGIN_M
+    column[4] += 2 * FOOTPRINT_MARGIN_M
+    column[2], column[5] = model_z, 2.0 * MAX_BOTTOM_SEARCH_M
+    near = ground_pts[_near_mask(gx, gy, column)]
+    z = near[points_in_boxes(near, column[None])[:, 0], 2] if len(near) else near[:, 2]
+    if len(z) < MIN_GROUND_POINTS:
+        return float("nan")
+    lo, mid, hi = np.percentile(z, [10, 50, 90])
+    return float(mid) if hi - lo <= max_range_m else float("nan")
+
+
+def _rotate_boxes(box: np.ndarray, angles: np.ndarray) -> np.ndarray:
+    """(T, 7): ``box`` (7,) turned about the sensor's z axis by each angle."""
+    out = np.repeat(box[None].astype(np.float64), len(angles), axis=0)
+    c, s = np.cos(angles), np.sin(angles)
+    out[:, 0] = c * box[0] - s * box[1]
+    out[:, 1] = s * box[0] + c * box[1]
+    out[:, 6] = wrap_angle(box[6] + angles)
+    return out
+
+
+def _to_scene(points_box: np.ndarray, box: np.ndarray) -> np.ndarray:
+    """Box-frame points (n, 4) -> lidar frame of ``box`` (rotate by yaw, then translate)."""
+    out = np.array(points_box, dtype=np.float32, copy=True)
+    c, s = np.cos(box[6]), np.sin(box[6])
+    x, y = points_box[:, 0].astype(np.float64), points_box[:, 1].astype(np.float64)
+    out[:, 0] = box[0] + c * x - s * y
+    out[:, 1] = box[1] + s * x + c * y
+    out[:, 2] = box[2] + points_box[:, 2]
+    return out
+
+
+def sample_ground_truth(
+    points: np.ndarray,
+    boxes: np.ndarray,
+    names: Sequence[str],
+    ground,
+    database_points: Sequence[np.ndarray],
+    database_boxes: np.ndarray,
+    database_names: Sequence[str],
+    *,
+    quotas: Mapping[str, int],
+    min_points: int | Mapping[str, int],
+    rng: np.random.Generator,
+    tries_per_object: int = DEFAULT_TRIES_PER_OBJECT,
+    footprint_step_m: float = DEFAULT_FOOTPRINT_STEP_M,
+    max_ground_range_m: float = DEFAULT_MAX_GROUND_RANGE_M,
+    ground_tolerance_m: float = DEFAULT_GROUND_TOLERANCE_M,
+    azimuth_range_rad: tuple[float, float] = (-np.pi, np.pi),
+) -> tuple[np.ndarray, np.ndarray, tuple[str, ...], SampledObjects]:
+    """Paste database objects onto free local ground (see the module docstring).
+
+    Parameters
+    ----------
+    points : ndarray of shape (N, 4), float32
+        The scene, lidar frame.
+    boxes : ndarray of shape (M, 7)
+        The scene's boxes (DontCare included: nothing is pasted over them either).
+    names : sequence of str, length M
+    ground : GroundModel
+        ``height_at(xy)`` (NaN where unknown) and ``is_ground(points, tolerance_m=...)``, estimated
+        on this scene (a :class:`~gadet.geometry.ground.GroundSurface` or a plane).
+    database_points : sequence of D ndarrays of shape (n_i, 4)
+        Each database object's points in its box frame (translated by -centre, rotated by -yaw).
+    database_boxes : ndarray of shape (D, 7)
+        The database boxes in their source frames: the range ``hypot(x, y)`` is kept.
+    database_names : sequence of str, length D
+    quotas : mapping of class name to int
+        Target number of objects of each class in the scene (existing ones count).
+    min_points : int or mapping of class name to int
+        Database objects with fewer points are never drawn.
+    rng : numpy.random.Generator
+    tries_per_object : int
+        New azimuths tried per drawn database object before giving it up.
+    footprint_step_m, max_ground_range_m, ground_tolerance_m : float
+        The free-ground test (module docstring, steps 2 and 3).
+    azimuth_range_rad : (float, float)
+        Where new azimuths are drawn (e.g. the camera's field of view for KITTI object frames).
+
+    Returns
+    -------
+    points : ndarray of shape (N - removed + added, 4), float32
+        The scene's points minus the ground inside pasted boxes, then the pasted objects' points.
+    boxes : ndarray of shape (M + K, 7), float32
+        The scene's boxes, then the pasted ones.
+    names : tuple of str, length M + K
+    params : SampledObjects
+    """
+    p, b = _check_scene(points, boxes)
+    names = tuple(names)
+    if len(names) != len(b):
+        raise ValueError(f"{len(b)} boxes but {len(names)} names")
+    db_boxes = np.asarray(database_boxes, np.float64).reshape(-1, 7)
+    db_names = tuple(database_names)
+    if not (len(database_points) == len(db_boxes) == len(db_names)):
+        raise ValueError(
+            f"database: {len(database_points)} point sets, {len(db_boxes)} boxes and "
+            f"{len(db_names)} names; they must match"
+        )
+    lo, hi = azimuth_range_rad
+    if not hi > lo:
+        raise ValueError(
+            f"azimuth_range_rad must be (lo, hi) with hi > lo, got {azimuth_range_rad}"
+        )
+
+    nonground = ~np.asarray(ground.is_ground(p, tolerance_m=ground_tolerance_m), bool)
+    blockers = np.ascontiguousarray(p[nonground, :3], dtype=np.float32)
+    bx_, by_ = blockers[:, 0].copy(), blockers[:, 1].copy()
+    ground_pts = np.ascontiguousarray(p[~nonground, :3], dtype=np.float32)
+    gx_, gy_ = ground_pts[:, 0].copy(), ground_pts[:, 1].copy()
+    placed_boxes: list[np.ndarray] = []
+    placed_index: list[int] = []
+    rotations: list[float] = []
+    heights: list[float] = []
+    taken = b.astype(np.float64)
+    n_tries = 0
+    rejected = {"ground": 0, "overlap": 0, "occupied": 0}
+    db_sizes = np.array([len(x) for x in database_points], np.int64)
+
+    for cls in sorted(quotas):
+        need = int(quotas[cls]) - sum(n == cls for n in names)
+        floor_pts = min_points.get(cls, 0) if isinstance(min_points, Mapping) else int(min_points)
+        pool = np.array(
+            [i for i, n in enumerate(db_names) if n == cls and db_sizes[i] >= floor_pts], np.int64
+        )
+        if need <= 0 or len(pool) == 0:
+            continue
+        placed_cls = 0
+        for i in rng.permutation(pool):
+            if placed_cls >= need:
+                break
+            src = db_boxes[i]
+            # every try's azimuth is drawn up front, so the draws do not depend on the scene
+            azimuths = rng.uniform(lo, hi, tries_per_object)
+            angles = wrap_angle(azimuths - np.arctan2(src[1], src[0]))
+            cands = _rotate_boxes(src, angles)
+            z0 = _local_ground(
+                ground, cands, step_m=footprint_step_m, max_range_m=max_ground_range_m
+            )
+            for t in range(tries_per_object):
+                n_tries += 1
+                if not np.isfinite(z0[t]):
+                    rejected["ground"] += 1
+                    continue
+                cand = cands[t].copy()
+                if len(taken) and iou_bev(cand[None], taken).max() > 0.0:
+                    rejected["overlap"] += 1
+                    continue
+                bottom = _bottom_height(
+                    ground_pts, gx_, gy_, cand, float(z0[t]), max_range_m=max_ground_range_m
+                )
+                if not np.isfinite(bottom):
+                    rejected["ground"] += 1
+                    continue
+                cand[2] = bottom + cand[5] / 2
+                near = blockers[_near_mask(bx_, by_, cand)]
+                if len(near) and points_in_boxes(near, cand[None]).any():
+                    rejected["occupied"] += 1
+                    continue
+                placed_boxes.append(cand)
+                placed_index.append(int(i))
+                rotations.append(float(angles[t]))
+                heights.append(bottom)
+                taken = np.vstack([taken, cand[None]])
+                placed_cls += 1
+                break
+
+    k = len(placed_boxes)
+    new_boxes = np.array(placed_boxes, np.float32).reshape(k, 7)
+    if k:
+        px, py = np.ascontiguousarray(p[:, 0]), np.ascontiguousarray(p[:, 1])
+        remove = np.zeros(len(p), bool)
+        for box in np.asarray(placed_boxes):
+            idx = np.flatnonzero(_near_mask(px, py, box))
+            if len(idx):
+                remove[idx[points_in_boxes(p[idx, :3], box[None])[:, 0]]] = True
+        pasted = [
+            _to_scene(np.asarray(database_points[i], np.float32), box)
+            for i, box in zip(placed_index, placed_boxes, strict=True)
+        ]
+        out_points = np.vstack([p[~remove].astype(np.float32), *pasted])
+        n_removed = int(remove.sum())
+        n_added = sum(len(x) for x in pasted)
+    else:
+        out_points = p.astype(np.float32, copy=True)
+        n_removed = n_added = 0
+    out_boxes = np.vstack([b.astype(np.float32), new_boxes])
+    out_names = names + tuple(db_names[i] for i in placed_index)
+    params = SampledObjects(
+        database_index=np.array(placed_index, np.int64),
+        boxes=new_boxes,
+        names=tuple(db_names[i] for i in placed_index),
+        rotation_rad=np.array(rotations, np.float64),
+        ground_height_m=np.array(heights, np.float64),
+        n_points_added=n_added,
+        n_points_removed=n_removed,
+        n_tries=n_tries,
+        n_rejected=rejected,
+    )
+    return out_points, out_boxes, out_names, params
+
+
+def random_flip(
+    points: np.ndarray, boxes: np.ndarray, *, rng: np.random.Generator, p: float = 0.5
+) -> tuple[np.ndarray, np.ndarray, FlipParams]:
+    """Mirror the scene across the x-z plane (``y -> -y``, ``yaw -> -yaw``) with probability p.
+
+    Returns new arrays (copies even when nothing is flipped) and :class:`FlipParams`.
+    """
+    pts, bxs = _check_scene(points, boxes)
+    if not 0.0 <= p <= 1.0:
+        raise ValueError(f"random_flip: p must be in [0, 1], got {p}")
+    flipped = bool(rng.random() < p)
+    if flipped:
+        pts, bxs = flip_y(pts, bxs)
+    else:
+        pts, bxs = pts.copy(), bxs.copy()
+    return pts, bxs, FlipParams(flipped)
+
+
+def random_rotation(
+    points: np.ndarray, boxes: np.ndarray, *, rng: np.random.Generator, max_angle_rad: float
+) -> tuple[np.ndarray, np.ndarray, RotationParams]:
+    """Turn the scene about the sensor's z axis by an angle uniform in [-max, max] radians."""
+    pts, bxs = _check_scene(points, boxes)
+    if not max_angle_rad >= 0:
+        raise ValueError(f"random_rotation: max_angle_rad must be >= 0, got {max_angle_rad}")
+    angle = float(rng.uniform(-max_angle_rad, max_angle_rad))
+    pts, bxs = rotate_z(pts, bxs, angle)
+    return pts, bxs, RotationParams(angle)
+
+
+def random_scale(
+    points: np.ndarray,
+    boxes: np.ndarray,
+    *,
+    rng: np.random.Generator,
+    min_factor: float,
+    max_factor: float,
+) -> tuple[np.ndarray, np.ndarray, ScaleParams]:
+    """Scale the scene about the sensor origin by a factor uniform in [min, max]."""
+    pts, bxs = _check_scene(points, boxes)
+    if not 0 < min_factor <= max_factor:
+        raise ValueError(
+            f"random_scale: need 0 < min_factor <= max_factor, got {min_factor}, {max_factor}"
+        )
+    factor = float(rng.uniform(min_factor, max_factor))
+    pts, bxs = scale(pts, bxs, factor)
+    return pts, bxs, ScaleParams(factor)

@@ -1,0 +1,333 @@
+"""GT sampling onto free local ground, and flip / rotation / scale (gadet.geometry.augment)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from gadet.geometry.augment import (
+    FlipParams,
+    random_flip,
+    random_rotation,
+    random_scale,
+    sample_ground_truth,
+)
+from gadet.geometry.boxes import flip_y, iou_bev, points_in_boxes, rotate_z
+from gadet.geometry.grid import BevGrid
+from gadet.geometry.ground import estimate_ground_surface
+
+SLOPE = 0.03  # rise over run along x
+Z0 = -1.7
+
+
+def plane_z(x):
+    return Z0 + SLOPE * np.asarray(x)
+
+
+def sloped_scene(*, shadow: bool = True):
+    """A sloped ground plane sampled every 0.15 m, a wall (non-ground), an existing car, and an
+    unobserved sector (90 to 180 degrees azimuth) like an occlusion shadow."""
+    xs = np.arange(-30, 30, 0.15)
+    gx, gy = np.meshgrid(xs, xs, indexing="ij")
+    gx, gy = gx.ravel(), gy.ravel()
+    rng = np.random.default_rng(0)
+    z = plane_z(gx) + rng.normal(0, 0.01, gx.shape)
+    ground = np.stack([gx, gy, z, np.full_like(gx, 0.2)], axis=1)
+    keep = np.hypot(gx, gy) > 2.0
+    if shadow:
+        az = np.arctan2(gy, gx)
+        keep &= ~((az > np.pi / 2) & (az < np.pi))
+    ground = ground[keep]
+    # a wall 1.5 m tall along y = -8 .. -4 at x = 12
+    wy, wz = np.meshgrid(np.arange(-8, -4, 0.1), np.arange(0.1, 1.5, 0.1), indexing="ij")
+    wall = np.stack(
+        [np.full(wy.size, 12.0), wy.ravel(), plane_z(12.0) + wz.ravel(), np.full(wy.size, 0.5)],
+        axis=1,
+    )
+    car = np.array([8.0, 6.0, plane_z(8.0) + 0.75, 4.0, 1.8, 1.5, 0.2], np.float32)
+    points = np.vstack([ground, wall]).astype(np.float32)
+    return points, car[None], ("Car",)
+
+
+def box_surface_points(l, w, h, n=300, seed=0):
+    """Points on a box's sides and top, in its box frame."""
+    rng = np.random.default_rng(seed)
+    u = rng.uniform(-0.5, 0.5, (n, 3)) * [l, w, h]
+    side = rng.integers(0, 3, n)
+    u[side == 0, 0] = np.sign(u[side == 0, 0]) * l / 2
+    u[side == 1, 1] = np.sign(u[side == 1, 1]) * w / 2
+    u[side == 2, 2] = h / 2
+    return np.hstack([u, np.full((n, 1), 0.3)]).astype(np.float32)
+
+
+def car_database(n=20):
+    rng = np.random.default_rng(1)
+    ranges = rng.uniform(8, 25, n)
+    az = rng.uniform(-np.pi, np.pi, n)
+    boxes = np.stack(
+        [
+            ranges * np.cos(az),
+            ranges * np.sin(az),
+            np.full(n, -0.9),
+            np.full(n, 3.9),
+            np.full(n, 1.7),
+            np.full(n, 1.5),
+            rng.uniform(-3, 3, n),
+        ],
+        1,
+    )
+    pts = [box_surface_points(3.9, 1.7, 1.5, seed=i) for i in range(n)]
+    pts[3] = pts[3][:5]  # too few points: never drawn with min_points=10
+    return pts, boxes.astype(np.float32), ("Car",) * n
+
+
+def run_sloped(seed=0, **kw):
+    points, boxes, names = sloped_scene()
+    ground = estimate_ground_surface(points, BevGrid(x_min_m=-30, x_max_m=30, cell_size_m=0.2))
+    db_pts, db_boxes, db_names = car_database()
+    out = sample_ground_truth(
+        points,
+        boxes,
+        names,
+        ground,
+        db_pts,
+        db_boxes,
+        db_names,
+        quotas={"Car": 12},
+        min_points=10,
+        rng=np.random.default_rng(seed),
+        **kw,
+    )
+    return (points, boxes, names, ground, db_pts, db_boxes), out
+
+
+def test_sloped_ground_placement_is_free_and_on_the_ground():
+    (points, boxes, names, _g, db_pts, db_boxes), (p2, b2, n2, par) = run_sloped()
+    k = len(par.names)
+    assert k >= 5 and n2 == names + ("Car",) * k and len(b2) == 1 + k
+    np.testing.assert_array_equal(b2[:1], boxes)
+    placed = par.boxes.astype(np.float64)
+    # box bottom on the plane under its centre (hand-worked: z = -1.7 + 0.03 x)
+    bottom = placed[:, 2] - placed[:, 5] / 2
+    np.testing.assert_allclose(bottom, plane_z(placed[:, 0]), atol=0.03)
+    np.testing.assert_allclose(par.ground_height_m, bottom, atol=1e-5)
+    # same range and same yaw relative to the azimuth: only turned about the sensor's z axis
+    src = db_boxes[par.database_index].astype(np.float64)
+    np.testing.assert_allclose(
+        np.hypot(placed[:, 0], placed[:, 1]), np.hypot(src[:, 0], src[:, 1]), atol=1e-4
+    )
+    rel = lambda b: np.angle(np.exp(1j * (b[:, 6] - np.arctan2(b[:, 1], b[:, 0]))))  # noqa: E731
+    np.testing.assert_allclose(np.cos(rel(placed) - rel(src)), 1.0, atol=1e-6)
+    assert 3 not in par.database_index  # below min_points
+    assert len(set(par.database_index.tolist())) == k  # each entry at most once
+    # no collisions, with the existing car or each other
+    iou = iou_bev(b2, b2)
+    np.fill_diagonal(iou, 0)
+    assert iou.max() == 0.0
+    # nothing on the wall, nothing in the unobserved sector (90..180 deg, with the box's reach)
+    wall = points[(np.abs(points[:, 0] - 12) < 1e-4)]
+    assert not points_in_boxes(wall, placed).any()
+    az = np.arctan2(placed[:, 1], placed[:, 0])
+    reach = np.arcsin(np.minimum(1, 2.2 / np.hypot(placed[:, 0], placed[:, 1])))
+    assert not np.any((az - reach > np.pi / 2) & (az + reach < np.pi))
+    # the ground inside the pasted boxes is gone, the object points are there
+    inside = points_in_boxes(points, placed).any(axis=1)
+    assert par.n_points_removed == inside.sum() > 0
+    assert len(p2) == len(points) - inside.sum() + par.n_points_added
+    assert par.n_points_added == sum(len(db_pts[i]) for i in par.database_index)
+    pasted = p2[len(points) - inside.sum() :]
+    assert (
+        points_in_boxes(pasted, placed.astype(np.float32) * [1, 1, 1, 1.001, 1.001, 1.001, 1])
+        .any(axis=1)
+        .all()
+    )
+    assert (
+        par.n_tries
+        == par.n_rejected["ground"] + par.n_rejected["overlap"] + par.n_rejected["occupied"] + k
+    )
+
+
+def test_sampling_never_changes_inputs_and_replays():
+    (points, boxes, names, ground, db_pts, db_boxes), out1 = run_sloped(seed=3)
+    copies = points.copy(), boxes.copy(), [d.copy() for d in db_pts], db_boxes.copy()
+    _, out2 = run_sloped(seed=3)
+    np.testing.assert_array_equal(out1[0], out2[0])
+    np.testing.assert_array_equal(out1[3].database_index, out2[3].database_index)
+    np.testing.assert_array_equal(points, copies[0])
+    np.testing.assert_array_equal(boxes, copies[1])
+    _, out3 = run_sloped(seed=4)
+    assert not np.array_equal(out1[3].boxes, out3[3].boxes)
+
+
+def test_quota_counts_existing_objects_and_empty_cases():
+    points, boxes, names = sloped_scene()
+    ground = estimate_ground_surface(points, BevGrid(x_min_m=-30, x_max_m=30, cell_size_m=0.2))
+    db_pts, db_boxes, db_names = car_database()
+    rng = np.random.default_rng(0)
+    # quota 1 and one car already there: nothing to add
+    p2, b2, n2, par = sample_ground_truth(
+        points,
+        boxes,
+        names,
+        ground,
+        db_pts,
+        db_boxes,
+        db_names,
+        quotas={"Car": 1},
+        min_points=1,
+        rng=rng,
+    )
+    assert len(par.names) == 0 and par.n_tries == 0 and np.array_equal(p2, points)
+    # empty database, empty scene
+    empty = np.zeros((0, 4), np.float32)
+    p3, b3, n3, par3 = sample_ground_truth(
+        empty,
+        np.zeros((0, 7)),
+        (),
+        ground,
+        [],
+        np.zeros((0, 7)),
+        (),
+        quotas={"Car": 5},
+        min_points=1,
+        rng=rng,
+    )
+    assert p3.shape == (0, 4) and b3.shape == (0, 7) and n3 == () and par3.boxes.shape == (0, 7)
+    with pytest.raises(ValueError, match="3 point sets, 20 boxes"):
+        sample_ground_truth(
+            points,
+            boxes,
+            names,
+            ground,
+            db_pts[:3],
+            db_boxes,
+            db_names,
+            quotas={"Car": 5},
+            min_points=1,
+            rng=rng,
+        )
+
+
+def test_hilly_synthetic_world_objects_sit_on_local_ground():
+    from gadet.datasets.shards.gt_database import gt_rows
+    from gadet.datasets.synthetic import simulate_drive
+
+    db_frames = simulate_drive(terrain="hilly", n_frames=1, seed=11, azimuth_steps=1000)
+    scene = simulate_drive(terrain="hilly", n_frames=1, seed=5, azimuth_steps=1000)[0]
+    db_pts, db_boxes, db_names = [], [], []
+    for f in db_frames:
+        c = gt_rows(f, split="train").columns
+        for j, blob in enumerate(c["points"]):
+            db_pts.append(np.frombuffer(blob, "<f4").reshape(-1, 4))
+            db_boxes.append([c[k][j] for k in ("x", "y", "z", "l", "w", "h", "yaw")])
+            db_names.append(c["class"][j])
+    grid = BevGrid(x_min_m=-40, x_max_m=40, y_min_m=-40, y_max_m=40, cell_size_m=0.2)
+    ground = estimate_ground_surface(scene.points, grid).fill(3)
+    placed = []
+    for seed in range(4):
+        _, b2, _, par = sample_ground_truth(
+            scene.points,
+            scene.boxes,
+            scene.names,
+            ground,
+            db_pts,
+            np.array(db_boxes),
+            db_names,
+            quotas={"Car": 40, "Pedestrian": 15, "Cyclist": 15},
+            min_points=5,
+            rng=np.random.default_rng(seed),
+        )
+        iou = iou_bev(b2, b2)
+        np.fill_diagonal(iou, 0)
+        assert iou.max() == 0.0  # none collide
+        placed.append(par.boxes)
+    placed = np.vstack(placed).astype(np.float64)
+    assert len(placed) >= 6
+    # the truth: the simulator's labelled ground points (SemanticKITTI ground classes) nearby
+    labels = scene.point_labels & 0xFFFF
+    truth = scene.points[np.isin(labels, [40, 44, 48, 49, 60, 72])]
+    for box in placed:
+        near = np.hypot(truth[:, 0] - box[0], truth[:, 1] - box[1]) < 0.7
+        assert near.sum() >= 3
+        assert abs((box[2] - box[5] / 2) - np.median(truth[near, 2])) <= 0.1
+    # no labelled object / structure point (non-ground, non-vegetation) inside a pasted box
+    solid = scene.points[~np.isin(labels, [0, 40, 44, 48, 49, 60, 72, 70])]
+    assert not points_in_boxes(solid, placed).any()
+
+
+def test_flip_rotation_scale_params_and_purity():
+    rng = np.random.default_rng(0)
+    pts = rng.normal(size=(50, 4)).astype(np.float32)
+    bxs = np.array([[5, 2, -1, 4, 2, 1.5, 0.5]], np.float32)
+    keep = pts.copy(), bxs.copy()
+    f_pts, f_bxs, fp = random_flip(pts, bxs, rng=np.random.default_rng(1), p=1.0)
+    assert fp == FlipParams(True)
+    np.testing.assert_array_equal(f_pts[:, 1], -pts[:, 1])
+    ff_pts, ff_bxs = flip_y(f_pts, f_bxs)  # flip twice = identity
+    np.testing.assert_array_equal(ff_pts, pts)
+    np.testing.assert_allclose(ff_bxs, bxs, atol=1e-6)
+    n_pts, _, np_ = random_flip(pts, bxs, rng=np.random.default_rng(1), p=0.0)
+    assert not np_.flipped and np.array_equal(n_pts, pts) and n_pts is not pts
+    flips = [random_flip(pts, bxs, rng=np.random.default_rng(s))[2].flipped for s in range(200)]
+    assert 70 < sum(flips) < 130
+
+    r_pts, r_bxs, rp = random_rotation(
+        pts, bxs, rng=np.random.default_rng(2), max_angle_rad=np.pi / 4
+    )
+    assert abs(rp.angle_rad) <= np.pi / 4
+    e_pts, e_bxs = rotate_z(pts, bxs, rp.angle_rad)  # replay from the returned parameters
+    np.testing.assert_array_equal(r_pts, e_pts)
+    np.testing.assert_array_equal(r_bxs, e_bxs)
+    np.testing.assert_allclose(
+        np.hypot(r_pts[:, 0], r_pts[:, 1]), np.hypot(pts[:, 0], pts[:, 1]), rtol=1e-5
+    )
+
+    s_pts, s_bxs, sp = random_scale(
+        pts, bxs, rng=np.random.default_rng(3), min_factor=0.95, max_factor=1.05
+    )
+    assert 0.95 <= sp.factor <= 1.05
+    np.testing.assert_allclose(s_pts[:, :3], pts[:, :3] * np.float32(sp.factor), rtol=1e-6)
+    np.testing.assert_array_equal(s_pts[:, 3], pts[:, 3])
+    np.testing.assert_allclose(s_bxs[0, 3:6], bxs[0, 3:6] * sp.factor, rtol=1e-6)
+    assert s_bxs[0, 6] == bxs[0, 6]
+    np.testing.assert_array_equal(pts, keep[0])
+    np.testing.assert_array_equal(bxs, keep[1])
+    for fn, kw in (
+        (random_flip, {}),
+        (random_rotation, {"max_angle_rad": 1.0}),
+        (random_scale, {"min_factor": 0.9, "max_factor": 1.1}),
+    ):
+        e_p, e_b, _ = fn(np.zeros((0, 4), np.float32), np.zeros((0, 7), np.float32), rng=rng, **kw)
+        assert e_p.shape == (0, 4) and e_b.shape == (0, 7)
+    with pytest.raises(ValueError, match="min_factor"):
+        random_scale(pts, bxs, rng=rng, min_factor=1.2, max_factor=1.1)
+
+
+@pytest.mark.parametrize(
+    ("target_xy", "reason"),
+    [((12.0, -6.0), "occupied"), ((8.0, 6.0), "overlap"), ((-10.0, 10.0), "ground")],
+)
+def test_each_rejection_reason(target_xy, reason):
+    """Aim every try at the wall (non-ground points), the existing car (IoU > 0) or the
+    unobserved sector (no ground): nothing is placed and every try names the reason."""
+    points, boxes, names = sloped_scene()
+    ground = estimate_ground_surface(points, BevGrid(x_min_m=-30, x_max_m=30, cell_size_m=0.2))
+    r = float(np.hypot(*target_xy))
+    az = float(np.arctan2(target_xy[1], target_xy[0]))
+    db_box = np.array([[r, 0.0, -1.0, 3.0, 1.5, 1.5, 0.0]], np.float32)
+    _, b2, _, par = sample_ground_truth(
+        points,
+        boxes,
+        names,
+        ground,
+        [box_surface_points(3.0, 1.5, 1.5)],
+        db_box,
+        ("Car",),
+        quotas={"Car": 2},
+        min_points=1,
+        rng=np.random.default_rng(0),
+        tries_per_object=5,
+        azimuth_range_rad=(az - 0.005, az + 0.005),
+    )
+    assert len(par.names) == 0 and len(b2) == 1
+    assert par.n_tries == 5 and par.n_rejected[reason] == 5
