@@ -1,0 +1,98 @@
+"""The torch twin of the local ground surface (paper, section 3.1), for the network graph.
+
+It computes exactly what :func:`gadet.geometry.ground.estimate_ground_surface` computes, with
+torch ops only (no Python loop, no data-dependent shapes), so it can sit inside an exported
+forward:
+
+1. height codes ``floor((z - z_min) / quantum)`` (the numpy version's int16 codes, here as float),
+   binned into the grid with ``scatter_reduce(..., "amax")`` (points outside the region or z band
+   go to a spare slot);
+2. a separable min filter that ignores empty cells: empty cells hold +inf and the filter is
+   ``-max_pool2d(-h)`` along x then along y (max_pool2d pads with -inf, i.e. +inf after the
+   negation, so the border behaves like empty cells);
+3. the codes decoded to metres with the same float32 operations as numpy, NaN in empty cells.
+
+Quantisation is monotone, so it commutes with max and min; with the same float32 arithmetic the
+two versions agree bit for bit (tests/models/test_ground_twin.py). One difference: the numpy
+version refuses NaN coordinates with a ValueError, while this one, which cannot raise inside a
+graph, ignores them (NaN fails every range test).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from gadet.geometry.grid import BevGrid
+from gadet.geometry.ground import DEFAULT_WINDOW_M, height_codes_scale, window_cells
+
+__all__ = ["estimate_ground_surface_torch"]
+
+_N_CODES = 30000  # as in gadet.geometry.ground
+
+
+def estimate_ground_surface_torch(
+    points: torch.Tensor,
+    grid: BevGrid,
+    *,
+    window_m: float = DEFAULT_WINDOW_M,
+    invalid_value: float = math.nan,
+) -> torch.Tensor:
+    """The local ground surface of one frame, in torch.
+
+    Parameters
+    ----------
+    points : Tensor of shape (N, >=3)
+        Lidar-frame points, metres (any float dtype and device; computed in float32).
+    grid : BevGrid
+    window_m : float
+        The min filter's window (see :func:`gadet.geometry.ground.window_cells`).
+    invalid_value : float
+        The value of cells without points (NaN, as in the numpy version; a finite value can be
+        handier inside a network).
+
+    Returns
+    -------
+    Tensor of shape (n_x, n_y), float32
+        The ground height per cell, metres, on the points' device.
+    """
+    if points.dim() != 2 or points.shape[1] < 3:
+        raise ValueError(f"expected points of shape (N, >=3), got {tuple(points.shape)}")
+    r = window_cells(window_m, grid.cell_size_m)
+    n_x, n_y = grid.shape
+    dev = points.device
+    f32 = torch.float32
+
+    def const(v) -> torch.Tensor:
+        return torch.tensor(np.float32(v), dtype=f32, device=dev)
+
+    z0_np, inv_q_np = height_codes_scale(grid)
+    q_np = np.float32(1.0) / inv_q_np
+    p = points[:, :3].to(f32)
+    fx = (p[:, 0] - const(grid.x_min_m)) * const(1.0 / grid.cell_size_m)
+    fy = (p[:, 1] - const(grid.y_min_m)) * const(1.0 / grid.cell_size_m)
+    fz = (p[:, 2] - const(z0_np)) * const(inv_q_np)
+    inside = (fx >= 0) & (fx < n_x) & (fy >= 0) & (fy < n_y) & (fz >= 0) & (fz < _N_CODES)
+
+    # 1. height map of codes; (N,) -> (n_x * n_y + 1,) with a spare slot for outside points
+    lin = fx.clamp(0, n_x - 1).long() * n_y + fy.clamp(0, n_y - 1).long()
+    lin = torch.where(inside, lin, torch.full_like(lin, n_x * n_y))
+    codes = torch.trunc(fz.clamp(0, _N_CODES))
+    hmap = torch.full((n_x * n_y + 1,), -math.inf, dtype=f32, device=dev)
+    hmap = hmap.scatter_reduce(0, lin, codes, reduce="amax", include_self=True)
+    hmap = hmap[: n_x * n_y].view(n_x, n_y)
+    valid = hmap > -math.inf
+
+    # 2. min filter ignoring empty cells: empty = +inf; (n_x, n_y) -> (1, 1, n_x, n_y)
+    neg = torch.where(valid, -hmap, torch.full_like(hmap, -math.inf))[None, None]
+    w = 2 * r + 1
+    neg = F.max_pool2d(neg, kernel_size=(w, 1), stride=1, padding=(r, 0))
+    neg = F.max_pool2d(neg, kernel_size=(1, w), stride=1, padding=(0, r))
+    surf_codes = -neg[0, 0]
+
+    # 3. decode as numpy does: the numpy codes are shifted by -1, then c * q + (z0 + 1.5 q)
+    height = (surf_codes - 1.0) * const(q_np) + const(z0_np + np.float32(1.5) * q_np)
+    return torch.where(valid, height, torch.full_like(height, invalid_value))
