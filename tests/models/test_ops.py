@@ -115,7 +115,7 @@ def test_crop_reads_the_box_footprint_in_its_own_frame():
     )
     box = torch.tensor([[1.0, -1.0, 0.0, 2.8, 1.4, 1.0, math.pi / 2]])
     crop = ops.crop_bev(fmap, box, origin_xy_m=(-5.0, -5.0), cell_size_m=cell, size=7)
-    crop = crop.reshape(7, 7, 2)
+    crop = crop.reshape(2, 7, 7).permute(1, 2, 0)
     expected = ops.crop_sample_points(box, 7)[0]  # bilinear reproduces a linear field exactly
     torch.testing.assert_close(crop, expected, atol=1e-5, rtol=0)
     # rows run along the heading (+y here): the first row is behind, the last in front
@@ -129,4 +129,4 @@ def test_crop_outside_the_map_is_zero_and_empty_works():
     far = torch.tensor([[100.0, 100.0, 0, 2, 2, 1, 0]])
     assert torch.all(ops.crop_bev(fmap, far, origin_xy_m=(0, 0), cell_size_m=1.0) == 0)
     empty = ops.crop_bev(fmap, torch.zeros(0, 7), origin_xy_m=(0, 0), cell_size_m=1.0)
-    assert empty.shape == (0, 7 * 7 * 3)
+    assert empty.shape == (0, 3 * 7 * 7)

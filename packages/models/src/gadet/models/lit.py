@@ -70,7 +70,7 @@ class GroundAwareDetector(L.LightningModule):
     crop_size : int
         S of the S x S crops of both stages.
     rpn_hidden, rpn_positive_iou, rpn_negative_iou, rpn_batch_size, rpn_positive_fraction,
-    rpn_pre_nms_top_n, rpn_post_nms_top_n, rpn_nms_iou, rpn_regression_weight :
+    rpn_pre_nms_top_n, rpn_post_nms_top_n, rpn_nms_iou, rpn_regression_weight, rpn_crop_channels :
         :class:`~gadet.models.rpn.RegionProposalNetwork` settings ([train, test] pairs for the
         top-n values).
     roi_hidden, roi_foreground_iou, roi_background_iou, roi_batch_size, roi_positive_fraction,
@@ -114,6 +114,7 @@ class GroundAwareDetector(L.LightningModule):
         rpn_post_nms_top_n: list[int] = [1024, 300],  # noqa: B006
         rpn_nms_iou: float = 0.8,
         rpn_regression_weight: float = 2.0,
+        rpn_crop_channels: int | None = None,
         roi_hidden: list[int] = [256, 256],  # noqa: B006
         roi_foreground_iou: float = 0.6,
         roi_background_iou: float = 0.45,
@@ -173,6 +174,7 @@ class GroundAwareDetector(L.LightningModule):
                 post_nms_top_n=tuple(rpn_post_nms_top_n),
                 nms_iou=rpn_nms_iou,
                 regression_weight=rpn_regression_weight,
+                crop_channels=rpn_crop_channels,
             ),
             RoiHeads(
                 num_classes=len(classes),

@@ -108,12 +108,58 @@ def _cross(u: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
     return u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
 
 
+def _intersection_area_pairs(ca: torch.Tensor, cb: torch.Tensor) -> torch.Tensor:
+    """BEV intersection areas (P,) of pairs of CCW quadrilaterals ca, cb (P, 4, 2)."""
+    p = ca.shape[0]
+    eps = 1e-6
+
+    def inside(points: torch.Tensor, poly: torch.Tensor) -> torch.Tensor:
+        # points (P, 4, 2) inside the CCW polygon poly (P, 4, 2)
+        edges = torch.roll(poly, -1, dims=1) - poly  # (P, 4, 2)
+        rel = points[:, :, None, :] - poly[:, None, :, :]  # (P, 4 points, 4 edges, 2)
+        return (_cross(edges[:, None], rel) >= -eps).all(dim=-1)
+
+    a_in_b = inside(ca, cb)
+    b_in_a = inside(cb, ca)
+    # edge crossings: edge i of a against edge j of b
+    da = torch.roll(ca, -1, dims=1) - ca
+    db = torch.roll(cb, -1, dims=1) - cb
+    pa_, da_ = ca[:, :, None], da[:, :, None]  # (P, 4, 1, 2)
+    pb_, db_ = cb[:, None], db[:, None]  # (P, 1, 4, 2)
+    denom = _cross(da_, db_)  # (P, 4, 4)
+    rel = pb_ - pa_
+    ok = denom.abs() > 1e-12
+    safe = torch.where(ok, denom, torch.ones_like(denom))
+    t = _cross(rel, db_) / safe
+    u = _cross(rel, da_) / safe
+    hit = ok & (t >= 0) & (t <= 1) & (u >= 0) & (u <= 1)
+    crossings = (pa_ + t[..., None] * da_).reshape(p, 16, 2)
+    points = torch.cat([ca, cb, crossings], dim=1)  # (P, 24, 2)
+    valid = torch.cat([a_in_b, b_in_a, hit.reshape(p, 16)], dim=1)
+    count = valid.sum(dim=1)
+    validf = valid.to(points.dtype)
+    centroid = (points * validf[..., None]).sum(1) / count.clamp(min=1)[:, None].to(points.dtype)
+    rel_c = points - centroid[:, None]
+    angle = torch.atan2(rel_c[..., 1], rel_c[..., 0])
+    angle = torch.where(valid, angle, torch.full_like(angle, 10.0))
+    order = torch.argsort(angle, dim=1)
+    sorted_pts = torch.gather(points, 1, order[..., None].expand(p, 24, 2))
+    sorted_valid = torch.gather(valid, 1, order)
+    # invalid slots repeat the first vertex, so they add no area
+    first = sorted_pts[:, :1].expand_as(sorted_pts)
+    sorted_pts = torch.where(sorted_valid[..., None], sorted_pts, first)
+    nxt = torch.roll(sorted_pts, -1, dims=1)
+    inter = 0.5 * _cross(sorted_pts, nxt).sum(dim=1).abs()
+    return torch.where(count >= 3, inter, torch.zeros_like(inter))
+
+
 def iou_bev_rotated(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """Exact BEV IoU of rotated boxes, vectorised over all pairs.
+    """Exact BEV IoU of rotated boxes.
 
     The intersection of two convex quadrilaterals is the convex hull of the corners of each that
     lie inside the other and of their edge crossings; its vertices are sorted by angle about their
-    centroid and its area taken with the shoelace formula.
+    centroid and its area taken with the shoelace formula. In eager mode only the pairs whose
+    bounding circles overlap are computed; the exported graph computes every pair (fixed shapes).
 
     Parameters
     ----------
@@ -127,49 +173,21 @@ def iou_bev_rotated(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     k, m = a.shape[0], b.shape[0]
     if k == 0 or m == 0:
         return a.new_zeros(k, m)
-    ca = corners_bev_torch(a)[:, None].expand(k, m, 4, 2)
-    cb = corners_bev_torch(b)[None].expand(k, m, 4, 2)
-    eps = 1e-6
-
-    def inside(points: torch.Tensor, poly: torch.Tensor) -> torch.Tensor:
-        # points (K, M, P, 2) inside the CCW polygon poly (K, M, 4, 2)
-        edges = torch.roll(poly, -1, dims=2) - poly  # (K, M, 4, 2)
-        rel = points[:, :, :, None, :] - poly[:, :, None, :, :]  # (K, M, P, 4, 2)
-        return (_cross(edges[:, :, None], rel) >= -eps).all(dim=-1)
-
-    a_in_b = inside(ca, cb)
-    b_in_a = inside(cb, ca)
-    # edge crossings: edge i of a against edge j of b
-    pa, da = ca, torch.roll(ca, -1, dims=2) - ca
-    pb, db = cb, torch.roll(cb, -1, dims=2) - cb
-    pa_, da_ = pa[:, :, :, None], da[:, :, :, None]  # (K, M, 4, 1, 2)
-    pb_, db_ = pb[:, :, None], db[:, :, None]  # (K, M, 1, 4, 2)
-    denom = _cross(da_, db_)  # (K, M, 4, 4)
-    rel = pb_ - pa_
-    safe = torch.where(denom.abs() > 1e-12, denom, torch.ones_like(denom))
-    t = _cross(rel, db_) / safe
-    u = _cross(rel, da_) / safe
-    hit = (denom.abs() > 1e-12) & (t >= 0) & (t <= 1) & (u >= 0) & (u <= 1)
-    crossings = (pa_ + t[..., None] * da_).reshape(k, m, 16, 2)
-    points = torch.cat([ca, cb, crossings], dim=2)  # (K, M, 24, 2)
-    valid = torch.cat([a_in_b, b_in_a, hit.reshape(k, m, 16)], dim=2)
-    count = valid.sum(dim=2)
-    validf = valid.to(points.dtype)
-    centroid = (points * validf[..., None]).sum(2) / count.clamp(min=1)[..., None].to(points.dtype)
-    rel_c = points - centroid[:, :, None]
-    angle = torch.atan2(rel_c[..., 1], rel_c[..., 0])
-    angle = torch.where(valid, angle, torch.full_like(angle, 10.0))
-    order = torch.argsort(angle, dim=2)
-    sorted_pts = torch.gather(points, 2, order[..., None].expand(k, m, 24, 2))
-    sorted_valid = torch.gather(valid, 2, order)
-    # invalid slots repeat the first vertex, so they add no area
-    first = sorted_pts[:, :, :1].expand_as(sorted_pts)
-    sorted_pts = torch.where(sorted_valid[..., None], sorted_pts, first)
-    nxt = torch.roll(sorted_pts, -1, dims=2)
-    inter = 0.5 * _cross(sorted_pts, nxt).sum(dim=2).abs()
-    inter = torch.where(count >= 3, inter, torch.zeros_like(inter))
+    ca, cb = corners_bev_torch(a), corners_bev_torch(b)
     area_a = (a[:, 3] * a[:, 4])[:, None]
     area_b = (b[:, 3] * b[:, 4])[None, :]
+    if torch.compiler.is_exporting():
+        inter = _intersection_area_pairs(
+            ca[:, None].expand(k, m, 4, 2).reshape(k * m, 4, 2),
+            cb[None].expand(k, m, 4, 2).reshape(k * m, 4, 2),
+        ).reshape(k, m)
+    else:
+        radius_a = torch.hypot(a[:, 3], a[:, 4]) / 2
+        radius_b = torch.hypot(b[:, 3], b[:, 4]) / 2
+        dist = torch.cdist(a[:, :2], b[:, :2])
+        ia, ib = torch.nonzero(dist <= radius_a[:, None] + radius_b[None, :], as_tuple=True)
+        inter = a.new_zeros(k, m)
+        inter[ia, ib] = _intersection_area_pairs(ca[ia], cb[ib])
     union = area_a + area_b - inter
     return torch.where(union > 0, inter / union.clamp(min=1e-12), torch.zeros_like(inter))
 
@@ -442,17 +460,20 @@ def crop_bev(
 
     Returns
     -------
-    Tensor of shape (K, S * S * C)
-        Each crop flattened in (row, column, channel) order; zero outside the map.
+    Tensor of shape (K, C * S * S)
+        Each crop flattened in (channel, row, column) order (a transposed view, not
+        contiguous); zero outside the map.
     """
     k = boxes.shape[0]
+    c = features.shape[1]
     n_x, n_y = features.shape[2], features.shape[3]
-    xy = crop_sample_points(boxes, size)  # (K, S, S, 2)
+    xy = crop_sample_points(boxes, size).reshape(k, size * size, 2)
     # grid_sample's grid[..., 0] indexes the last axis (Y'), grid[..., 1] the one before (X');
     # with align_corners=False, -1 and 1 are the outer edges of the border cells.
     gy = (xy[..., 1] - origin_xy_m[1]) / (cell_size_m * n_y) * 2 - 1
     gx = (xy[..., 0] - origin_xy_m[0]) / (cell_size_m * n_x) * 2 - 1
-    grid = torch.stack([gy, gx], dim=-1).reshape(1, k * size, size, 2)
+    # (1, S*S, K, 2): the output (1, C, S*S, K) is then a transposed view of (K, C*S*S), which
+    # a Linear layer reads without a copy
+    grid = torch.stack([gy, gx], dim=-1).transpose(0, 1).reshape(1, size * size, k, 2)
     out = F.grid_sample(features, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
-    # (1, C, K*S, S) -> (K, S, S, C) -> (K, S*S*C)
-    return out.permute(0, 2, 3, 1).reshape(k, size * size * features.shape[1])
+    return out.reshape(c * size * size, k).t()

@@ -166,6 +166,9 @@ class RegionProposalNetwork(nn.Module):
         Weight of the offset loss against the objectness loss.
     chunk_size : int
         Anchors cropped and scored at a time (bounds memory).
+    crop_channels : int, optional
+        When set, a 1x1 convolution first reduces the feature map to this many channels for the
+        RPN's crops (AVOD's RPN bottleneck); the crop cost is linear in it. None crops all ``C``.
     """
 
     def __init__(
@@ -183,6 +186,7 @@ class RegionProposalNetwork(nn.Module):
         nms_iou: float = 0.8,
         regression_weight: float = 2.0,
         chunk_size: int = 16384,
+        crop_channels: int | None = None,
     ) -> None:
         super().__init__()
         if not 0 <= negative_iou <= positive_iou <= 1:
@@ -200,8 +204,12 @@ class RegionProposalNetwork(nn.Module):
         self.nms_iou = nms_iou
         self.regression_weight = regression_weight
         self.chunk_size = chunk_size
-        self.trunk = mlp(crop_size * crop_size * in_channels, hidden)
-        width = hidden[-1] if hidden else crop_size * crop_size * in_channels
+        self.bottleneck = (
+            nn.Identity() if crop_channels is None else nn.Conv2d(in_channels, crop_channels, 1)
+        )
+        c = in_channels if crop_channels is None else crop_channels
+        self.trunk = mlp(crop_size * crop_size * c, hidden)
+        width = hidden[-1] if hidden else crop_size * crop_size * c
         self.objectness = nn.Linear(width, 1)
         self.offsets = nn.Linear(width, 6)
         nn.init.normal_(self.offsets.weight, std=0.001)
@@ -303,6 +311,7 @@ class RegionProposalNetwork(nn.Module):
         if training and (gt_boxes is None or gt_classes is None):
             raise ValueError("RegionProposalNetwork: training needs gt_boxes and gt_classes")
         geometry = {"origin_xy_m": origin_xy_m, "cell_size_m": cell_size_m}
+        features = self.bottleneck(features).contiguous(memory_format=torch.channels_last)
         proposals = []
         obj_logits, obj_targets, reg_pred, reg_target = [], [], [], []
         for b in range(features.shape[0]):

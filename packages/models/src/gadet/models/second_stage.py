@@ -71,7 +71,7 @@ class RoiHeads(nn.Module):
         direction_loss_weight: float = 0.5,
         score_threshold: float = 0.1,
         nms_iou: float = 0.1,
-        pre_nms_top_n: int = 300,
+        pre_nms_top_n: int = 100,
         detections_per_frame: int = 100,
     ) -> None:
         super().__init__()
@@ -144,8 +144,13 @@ class RoiHeads(nn.Module):
         scores = probs.reshape(-1)
         labels = torch.arange(n, device=probs.device).repeat(p)
         cand_ok = (scores > self.score_threshold) & valid.repeat_interleave(n)
-        masked = torch.where(cand_ok, scores, torch.full_like(scores, float("-inf")))
-        top_scores, top_idx = torch.topk(masked, min(self.pre_nms_top_n, masked.shape[0]))
+        if torch.compiler.is_exporting():
+            masked = torch.where(cand_ok, scores, torch.full_like(scores, float("-inf")))
+            top_scores, top_idx = torch.topk(masked, min(self.pre_nms_top_n, masked.shape[0]))
+        else:  # the same candidates, without computing the empty slots
+            ok_idx = torch.nonzero(cand_ok).flatten()
+            top_scores, top = torch.topk(scores[ok_idx], min(self.pre_nms_top_n, ok_idx.shape[0]))
+            top_idx = ok_idx[top]
         top_boxes = boxes[top_idx // n]
         top_labels = labels[top_idx]
         iou = ops.iou_bev_rotated(top_boxes, top_boxes)
