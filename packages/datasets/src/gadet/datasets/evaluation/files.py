@@ -187,5 +187,6 @@ def scores_of(objects: Sequence[KittiObject]) -> np.ndarray:
     return np.array([o.score for o in objects], np.float64)
 
 
-__all__ = ["ALL_KITTI_CLASSES", "LabelFolders", "LidarArrays", "lidar_arrays", "objects_not_dontcare", "parse_classes",
-           "read_label_folders", "read_predictions", "require_file", "scores_of"]
+__all__ = ["ALL_KITTI_CLASSES", "LabelFolders", "LidarArrays", "lidar_arrays",
+           "objects_not_dontcare", "parse_classes", "read_label_folders", "read_predictions",
+           "require_file", "scores_of"]
