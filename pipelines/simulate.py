@@ -5,21 +5,28 @@ Usage::
 
     .venv/bin/python pipelines/simulate.py --out runs/synthetic --drives 4 --frames 20 \
         --terrain hilly --seed 0 [--layout kitti-raw|kitti-object] [--workers 2] \
-        [--azimuth-steps 2000]
+        [--azimuth-steps 2000] [--bev-png docs/synthetic_bev.png]
 
 ``kitti-raw`` writes ``<out>/2030_01_01/2030_01_01_drive_<nnnn>_sync/`` drives (read them with
 ``gadet.datasets.kitti.raw.KittiRawDrive(out, "2030_01_01", "0001")``); ``kitti-object`` writes
 ``<out>/training/`` (``gadet.datasets.kitti.object.KittiObjectDataset(out)``). An output folder
-that holds anything else is refused before anything is written.
+that holds anything else is refused before anything is written. ``--bev-png`` reads the first
+frame back through the KITTI reader and saves a bird's-eye view of it, coloured by label.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
+from pathlib import Path
 
+from gadet.datasets.kitti.object import KittiObjectDataset
+from gadet.datasets.kitti.raw import KittiRawDrive
+from gadet.datasets.semantickitti import read_labels
 from gadet.datasets.synthetic.dataset import simulate_dataset
-from gadet.datasets.synthetic.drive import TERRAIN_CHOICES
+from gadet.datasets.synthetic.drive import DATE, TERRAIN_CHOICES
+from gadet.datasets.synthetic.plots import plot_bev
 from gadet.datasets.synthetic.writers import LAYOUTS
 
 
@@ -43,7 +50,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--layout", choices=LAYOUTS, default="kitti-raw")
     p.add_argument("--workers", type=_positive, default=1)
     p.add_argument("--azimuth-steps", type=_positive, default=2000)
+    p.add_argument("--bev-png", type=Path, default=None,
+                   help="save a BEV of the first frame, read back through the KITTI reader")
     return p
+
+
+def first_frame(out: Path, layout: str):
+    """The first frame of the dataset, as the KITTI readers give it, with its point labels."""
+    if layout == "kitti-raw":
+        return KittiRawDrive(out, DATE, "0001")[0]
+    ds = KittiObjectDataset(out, crop_fov=False)
+    frame = ds[0]
+    labels = read_labels(ds.folder / "labels" / f"{ds.frame_ids[0]}.label")
+    return dataclasses.replace(frame, point_labels=labels)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -58,6 +77,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"simulate.py: error: {exc}", file=sys.stderr)
         return 2
     print(f"wrote {len(written)} drive(s) of {args.frames} frame(s) under {args.out}")
+    if args.bev_png is not None:
+        frame = first_frame(Path(args.out), args.layout)
+        plot_bev(frame, args.bev_png, extent_m=45.0,
+                 title=f"synthetic {args.terrain} frame (seed {args.seed}), coloured by label")
+        print(f"saved {args.bev_png}")
     return 0
 
 

@@ -7,7 +7,7 @@ is an HDL-64E on the roof, 1.73 m above the road, turning at 10 Hz. Its 64 laser
 
 Ray casting has no per-ray Python loop:
 
-- Terrain: every azimuth column shares one terrain profile. The profile is sampled at ~210
+- Terrain: every azimuth column shares one terrain profile. The profile is sampled at ~180
   horizontal ranges, turned into elevation angles ``phi_j = atan((h_j - z0) / rho_j)`` and
   accumulated with a running maximum; a beam of elevation ``e`` first meets the ground at the first
   sample where that maximum reaches ``e``, found for all beams of all columns with one
@@ -180,8 +180,10 @@ class Scan:
 
 
 def _range_samples(max_range_m: float) -> np.ndarray:
-    near = np.arange(1.0, 13.3, 0.2)
-    far = near[-1] * np.exp(np.arange(1, int(np.log(max_range_m / near[-1]) / 0.015) + 2) * 0.015)
+    # 0.2 m steps near the sensor, then 1.8 % of the range (1.8 m at 100 m); bisection refines
+    near = np.arange(1.0, 11.2, 0.2)
+    ratio = 0.018
+    far = near[-1] * np.exp(np.arange(1, int(np.log(max_range_m / near[-1]) / ratio) + 2) * ratio)
     return np.concatenate([near, far])
 
 
@@ -270,7 +272,7 @@ def cast(
     keep_p = 1.0 - (sensor.dropout + 0.08 * r_frac**2 + 0.25 * (refl < 0.08))
     keep = rng.random(len(t)) < keep_p
     t_noisy = t + rng.normal(0.0, sensor.range_noise_m, len(t))
-    intensity = refl * (0.25 + 0.75 * cos_inc) * (1.0 - 0.35 * r_frac)
+    intensity = refl * (0.45 + 0.55 * cos_inc) * (1.0 - 0.25 * r_frac)
     intensity = np.clip(intensity + rng.normal(0.0, 0.01, len(t)), 0.0, 0.99)
     xyz = d_lidar * t_noisy[:, None]
     points = np.concatenate([xyz, intensity[:, None]], axis=1)[keep].astype(np.float32)
@@ -313,7 +315,7 @@ def _cast_terrain(
         return origin[2] + r * tan_e - terrain.height(origin[0] + r * cx, origin[1] + r * cy)
 
     f_lo, f_hi = f(lo), f(hi)
-    for _ in range(6):
+    for _ in range(5):
         mid = 0.5 * (lo + hi)
         f_mid = f(mid)
         above = f_mid > 0

@@ -201,13 +201,13 @@ class Terrain:
         s, d = self.road_coordinates(np.asarray(x, np.float64), np.asarray(y, np.float64))
         refl = np.choose(
             np.searchsorted(np.array([ROAD, PARKING, SIDEWALK, OTHER_GROUND, TERRAIN]), labels),
-            [0.12, 0.14, 0.30, 0.28, 0.22],
+            [0.45, 0.47, 0.55, 0.5, 0.5],
             mode="clip",
         )
         # dashed centre line and solid lane edges: retro-reflective paint
         paint = (np.abs(d) < 0.08) & (np.mod(s, 9.0) < 3.0)
         paint |= np.abs(np.abs(d) - LANE_WIDTH_M) < 0.08
-        return np.where(paint, 0.75, refl)
+        return np.where(paint, 0.95, refl)
 
     def max_height_under(self, footprint_xy: np.ndarray) -> np.ndarray:
         """Highest ground under each footprint, sampled on the given points.
