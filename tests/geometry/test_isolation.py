@@ -10,6 +10,7 @@ import json
 import shutil
 import subprocess
 import sys
+import sysconfig
 from pathlib import Path
 
 GEOMETRY = Path(__file__).resolve().parents[2] / "packages" / "geometry"
@@ -27,8 +28,10 @@ _PROBE = """
 import importlib, json, sys
 prefix = {prefix!r}
 if prefix:
-    # Drop the editable installs' src folders: only the copy under prefix may be found.
-    sys.path[:] = [prefix] + [p for p in sys.path if not p.endswith("/src")]
+    # Run under -S: site-packages' .pth files (the editable installs' path hooks) are not
+    # processed, so only the copy under prefix may be found; numpy and scipy still come from
+    # site-packages, appended as a plain folder.
+    sys.path[:] = [prefix] + [p for p in sys.path if not p.endswith("/src")] + [{purelib!r}]
 for name in {modules!r}:
     importlib.import_module(name)
 import gadet.geometry
@@ -47,9 +50,11 @@ print(json.dumps({{
 
 
 def _probe(prefix: str = "") -> dict:
-    code = _PROBE.format(prefix=prefix, modules=_modules(),
+    purelib = sysconfig.get_paths()["purelib"]
+    code = _PROBE.format(prefix=prefix, modules=_modules(), purelib=purelib,
                          top=["torch", "lightning", "webdataset", "pyarrow"])
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+    flags = ["-S"] if prefix else []
+    out = subprocess.run([sys.executable, *flags, "-c", code], capture_output=True, text=True,
                          timeout=120, check=True)
     return json.loads(out.stdout.strip().splitlines()[-1])
 

@@ -17,7 +17,6 @@ settings, and targets can be recomputed on the device).
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Literal
@@ -90,8 +89,8 @@ class FrameEncoder:
     anchor_sizes : mapping of str to (l, w, h)
         Anchor size per trained class, metres. Must have an entry for every class.
     ground : {"surface", "plane"}
-        The ground model: the paper's local ground surface (min-filtered height map, filled into
-        empty cells out to half the largest anchor diagonal), or one RANSAC plane (the baseline).
+        The ground model: the paper's local ground surface (min-filtered height map, empty cells
+        filled from the nearest valid cell), or one RANSAC plane (the baseline).
     window_m : float
         The min-filter window of the ground surface, metres (ignored for the plane).
     anchor_stride_m : float
@@ -119,7 +118,7 @@ class FrameEncoder:
         classes: Sequence[str],
         anchor_sizes: Mapping[str, Sequence[float]],
         ground: GroundKind = "surface",
-        window_m: float = 2.0,
+        window_m: float = 3.0,
         anchor_stride_m: float = 0.5,
         min_points: int = 1,
         n_slices: int = 5,
@@ -165,9 +164,6 @@ class FrameEncoder:
         self.plane_iterations = int(plane_iterations)
         self.plane_threshold_m = float(plane_threshold_m)
         self.seed = int(seed)
-        # DESIGN.md: fill the ground surface out to k = d / 2 cells, d the largest anchor diagonal.
-        diag_m = max(math.hypot(l, w) for l, w, _ in sizes.values())
-        self.fill_cells = int(math.ceil(diag_m / 2.0 / grid.cell_size_m))
         self._class_index = {c: i for i, c in enumerate(classes)}
 
     @property
@@ -205,7 +201,9 @@ class FrameEncoder:
         cls = np.array([index.get(names[i], IGNORED_CLASS) for i in idx], dtype=np.int64)
         return np.ascontiguousarray(boxes[idx], dtype=np.float32), cls
 
-    def ground_model(self, points: np.ndarray, *, rng: np.random.Generator | None = None):
+    def ground_model(
+        self, points: np.ndarray, *, rng: np.random.Generator | None = None, filled: bool = True
+    ):
         """The frame's ground model (a :class:`gadet.geometry.ground.GroundModel`).
 
         Parameters
@@ -214,13 +212,21 @@ class FrameEncoder:
             The frame's points (already cropped to the grid).
         rng : numpy.random.Generator, optional
             For the RANSAC plane; ``default_rng(seed)`` when not given.
+        filled : bool
+            Surface only: fill every empty cell (for anchors and slices), or keep the surface
+            valid only where ground was seen (for GT sampling, which pastes objects only onto
+            observed free ground).
         """
         if self.ground == "surface":
-            from gadet.geometry.ground import estimate_ground_surface
+            from gadet.geometry.ground import GroundSurface, estimate_ground_surface
 
-            return estimate_ground_surface(points, self.grid, window_m=self.window_m).fill(
-                self.fill_cells
-            )
+            surface = estimate_ground_surface(points, self.grid, window_m=self.window_m)
+            if not filled:
+                return surface
+            # One nearest-valid-cell fill of the whole grid (height_grid); it covers DESIGN.md's
+            # k = d / 2 fill for every anchor size, and anchors beyond it hold no point anyway.
+            full = surface.height_grid(self.grid)
+            return GroundSurface(self.grid, full) if np.isfinite(full).any() else surface
         from gadet.geometry.plane import fit_ransac_plane
 
         if len(points) < 3:

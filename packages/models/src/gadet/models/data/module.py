@@ -94,7 +94,7 @@ class ShardDataModule(L.LightningDataModule):
         z_range_m: list[float] = [-3.0, 3.0],  # noqa: B006
         cell_size_m: float = 0.2,
         ground: Literal["surface", "plane"] = "surface",
-        ground_window_m: float = 2.0,
+        ground_window_m: float = 3.0,
         anchor_stride_m: float = 0.5,
         anchor_min_points: int = 1,
         batch_size: int = 2,

@@ -1,0 +1,224 @@
+#!/usr/bin/env python
+"""Loader throughput: decoded + augmented + encoded frames per second per core (issue 5).
+
+Usage: ``.venv/bin/python bench/bench_loader.py [--runs 3] [--frames 18] [--cell-size-m 0.2]``
+
+The 9 full 360-degree KITTI object frames of ``../shared/data/kitti_object`` (110k to 127k points,
+their labels in the lidar frame) are written to webdataset shards in a temporary folder (with the
+GT database when ``gadet.datasets.shards.write_shards`` is there). Then, in ONE process with one
+thread (``num_workers=0``: the figure is per core), the data module's training loader runs over
+the 100 x 60 m region at 0.2 m: shard read, decode, augmentation (GT sampling when the database
+exists, flip, rotation, scale), encoding (crop, ground surface, BEV slices, anchors) and collate.
+
+Besides the end-to-end rate, each stage is timed alone on the same frames (the same calls the
+stream makes, in the same order), so that the split is honest about where the time goes.
+Writes ``bench/results/loader.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import json
+import os
+import platform
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("MKL_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+import webdataset as wds  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+KITTI = REPO.parent / "shared" / "data" / "kitti_object"
+RESULT = REPO / "bench" / "results" / "loader.json"
+TARGET_FPS_PER_CORE = 50.0
+
+
+def load_frames():
+    from gadet.datasets.kitti.object import KittiObjectDataset
+
+    # The full 360-degree sweeps (crop_fov=False): the 100 x 60 m region is 360 degrees.
+    ds = KittiObjectDataset(KITTI, split="training", crop_fov=False)
+    return [ds[i] for i in range(len(ds))]
+
+
+def write_kitti_shards(frames, out: Path) -> tuple[str, str | None]:
+    """Shards (and the GT database when the shards package can write it) of ``frames``."""
+    try:
+        from gadet.datasets.shards import write_shards
+    except ImportError:
+        write_shards = None
+    if write_shards is not None:
+        write_shards(frames, out, split="train")
+        db = out / "gt_database.parquet"
+        return str(out / "shards"), str(db) if db.exists() else None
+    from gadet.datasets.shards.sample import frame_to_sample
+
+    shard_dir = out / "shards"
+    shard_dir.mkdir(parents=True)
+    with wds.TarWriter(str(shard_dir / "train-000000.tar"), mtime=0) as w:
+        for f in frames:
+            w.write(frame_to_sample(f))
+    return str(shard_dir), None
+
+
+def stage_split(dm, urls, n_frames: int, rng_seed: int) -> dict[str, list[float]]:
+    """Seconds per frame of each stage, the stream's calls made one by one."""
+    from gadet.geometry import augment as aug
+    from gadet.geometry.anchors import generate_anchors
+    from gadet.geometry.bev import bev_features
+    from gadet.models.data import collate, decode_sample
+    from gadet.models.data.encoder import EncodedFrame
+
+    enc, s, db = dm.encoder, dm.augment_settings, dm._gt_database
+    rng = np.random.default_rng(rng_seed)
+    times: dict[str, list[float]] = {k: [] for k in (
+        "read", "decode", "gt_sampling", "flip_rotate_scale", "crop", "ground", "bev", "anchors",
+        "collate")}
+    samples, t = [], time.perf_counter()
+    for sample in wds.DataPipeline(wds.SimpleShardList(urls), wds.tarfile_to_samples()):
+        samples.append(sample)
+    times["read"] = [(time.perf_counter() - t) / len(samples)]
+    k = 0
+    while k < n_frames:
+        sample = samples[k % len(samples)]
+        k += 1
+        t0 = time.perf_counter()
+        f = decode_sample(sample)
+        t1 = time.perf_counter()
+        points, boxes, names = f.points, f.boxes, f.names
+        if s is not None and db is not None:
+            ground = enc.ground_model(enc.crop_points(points), rng=rng, filled=False)
+            points, boxes, names, _ = aug.sample_ground_truth(
+                points, boxes, names, ground, db.points, db.boxes, db.names,
+                quotas=dict(s.gt_samples), min_points=s.gt_min_points, rng=rng)
+        t2 = time.perf_counter()
+        if s is not None:
+            points, boxes, _ = aug.random_flip(points, boxes, rng=rng, p=s.flip_p)
+            points, boxes, _ = aug.random_rotation(points, boxes, rng=rng,
+                                                   max_angle_rad=s.rotation_max_rad)
+            points, boxes, _ = aug.random_scale(points, boxes, rng=rng,
+                                                min_factor=s.scale_range[0],
+                                                max_factor=s.scale_range[1])
+        t3 = time.perf_counter()
+        pts = enc.crop_points(np.asarray(points, np.float32))
+        gt_boxes, gt_classes = enc.filter_gt(np.asarray(boxes, np.float32), names)
+        t4 = time.perf_counter()
+        model = enc.ground_model(pts, rng=rng)
+        height = model.height_grid(enc.grid)
+        t5 = time.perf_counter()
+        bev = bev_features(pts, enc.grid, model, slice_min_m=enc.slice_min_m,
+                           slice_max_m=enc.slice_max_m, n_slices=enc.n_slices)
+        t6 = time.perf_counter()
+        a = generate_anchors(pts, enc.grid, model, enc.anchor_sizes, stride_m=enc.anchor_stride_m,
+                             min_points=enc.min_points)
+        t7 = time.perf_counter()
+        e = EncodedFrame(bev=bev, ground_height=height, anchors=a.boxes, anchor_valid=a.keep,
+                         anchor_class=a.class_index, gt_boxes=gt_boxes, gt_classes=gt_classes,
+                         points=pts, frame_id="x")
+        collate([e])
+        t8 = time.perf_counter()
+        for name, dt_s in zip(
+            ("decode", "gt_sampling", "flip_rotate_scale", "crop", "ground", "bev", "anchors",
+             "collate"),
+            (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4, t6 - t5, t7 - t6, t8 - t7), strict=True,
+        ):
+            times[name].append(dt_s)
+    return times
+
+
+def end_to_end(dm, n_batches: int) -> tuple[float, int, int]:
+    """(seconds, frames, points seen) for ``n_batches`` of the training loader."""
+    loader = dm.train_dataloader()
+    t = time.perf_counter()
+    frames = points = 0
+    for batch in loader:
+        frames += len(batch)
+        points += int(batch.points_valid.sum())
+    return time.perf_counter() - t, frames, points
+
+
+def main(argv: list[str] | None = None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--runs", type=int, default=3)
+    parser.add_argument("--frames", type=int, default=18, help="frames per run")
+    parser.add_argument("--batch-size", type=int, default=2)
+    parser.add_argument("--cell-size-m", type=float, default=0.2)
+    parser.add_argument("--out", type=Path, default=RESULT)
+    args = parser.parse_args(argv)
+    torch.set_num_threads(1)
+
+    from gadet.models.data import ShardDataModule
+
+    frames = load_frames()
+    with tempfile.TemporaryDirectory() as tmp:
+        shards, db = write_kitti_shards(frames, Path(tmp))
+        n_batches = max(1, args.frames // args.batch_size)
+        dm = ShardDataModule(
+            train_shards=shards, cell_size_m=args.cell_size_m, batch_size=args.batch_size,
+            num_workers=0, epoch_length=n_batches, augment=True, gt_database=db,
+            gt_database_split="train", seed=0,
+        )
+        dm.setup("fit")
+        end_to_end(dm, n_batches)  # warm-up (imports, page cache)
+        runs = [end_to_end(dm, n_batches) for _ in range(args.runs)]
+        fps = [f / s for s, f, _ in runs]
+        split = stage_split(dm, dm._urls["train"], args.frames * args.runs, rng_seed=1)
+
+    stage_ms = {k: float(np.median(v) * 1e3) for k, v in split.items() if v}
+    stage_sum = sum(stage_ms.values())
+    result = {
+        "benchmark": "loader",
+        "what": "decoded + augmented + encoded frames per second on one core (num_workers=0, "
+                "1 thread), 9 KITTI object 360-degree frames",
+        "cell_size_m": args.cell_size_m,
+        "region_m": {"x": [-50, 50], "y": [-30, 30]},
+        "grid_shape": list(dm.grid.shape),
+        "anchors_per_frame": None,
+        "gt_sampling": db is not None,
+        "gt_samples": dict(dm.augment_settings.gt_samples) if db else {},
+        "batch_size": args.batch_size,
+        "frames_per_run": n_batches * args.batch_size,
+        "points_per_frame_mean": float(np.mean([p / f for _, f, p in runs])),
+        "frames_per_s_per_core": {
+            "median": float(np.median(fps)), "min": float(np.min(fps)), "max": float(np.max(fps)),
+            "runs": fps,
+        },
+        "target_frames_per_s_per_core": TARGET_FPS_PER_CORE,
+        "meets_target": bool(np.median(fps) >= TARGET_FPS_PER_CORE),
+        "stage_ms_median": stage_ms,
+        "stage_ms_spread": {k: [float(np.min(v) * 1e3), float(np.max(v) * 1e3)]
+                            for k, v in split.items() if v},
+        "stage_sum_ms": stage_sum,
+        "dominant_stage": max(stage_ms, key=stage_ms.get),
+        "machine": {"processor": platform.processor(), "cpu_count": os.cpu_count(),
+                    "python": platform.python_version(), "torch": torch.__version__},
+        "date": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
+        "command": "python bench/bench_loader.py "
+        + " ".join(sys.argv[1:] if argv is None else argv),
+    }
+    enc = dm.encoder
+    result["anchors_per_frame"] = int(enc.encode(frames[0].points[:1], frames[0].boxes[:0], ())
+                                      .anchors.shape[0])
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(result, indent=2) + "\n")
+
+    print(f"loader @ {args.cell_size_m} m, grid {dm.grid.shape}, GT sampling {db is not None}")
+    print(f"  end to end: {np.median(fps):.1f} frames/s/core (min {np.min(fps):.1f}, "
+          f"max {np.max(fps):.1f}; target {TARGET_FPS_PER_CORE:.0f})")
+    print(f"  {'stage':<20}{'ms/frame':>10}{'share':>8}")
+    for k, v in stage_ms.items():
+        print(f"  {k:<20}{v:>10.2f}{v / stage_sum:>8.0%}")
+    print(f"  {'sum':<20}{stage_sum:>10.2f}  -> {1e3 / stage_sum:.1f} frames/s")
+    return result
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,314 @@
+"""gadet.models.data: shard listing, decoding, the frame encoder, collate and the data module.
+
+Shards are written here with ``webdataset.TarWriter`` in the sample format of CONTRACTS.md
+("Helper shards"), on a tiny 20 x 20 m grid at 0.4 m so that every test stays fast.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import webdataset as wds
+
+from gadet.geometry.grid import BevGrid
+from gadet.models.batch import Batch
+from gadet.models.data import (
+    IGNORED_CLASS,
+    EncodedFrame,
+    FrameEncoder,
+    ShardDataModule,
+    collate,
+    decode_sample,
+    expand_shards,
+)
+
+GROUND_Z = -1.7
+SIZES = {"Car": [3.9, 1.6, 1.56], "Pedestrian": [0.8, 0.6, 1.73], "Cyclist": [1.76, 0.6, 1.73]}
+TINY = dict(x_range_m=[-10.0, 10.0], y_range_m=[-10.0, 10.0], z_range_m=[-3.0, 3.0],
+            cell_size_m=0.4)
+TINY_GRID = BevGrid(-10.0, 10.0, -10.0, 10.0, -3.0, 3.0, 0.4)
+
+
+def npy(a: np.ndarray) -> bytes:
+    buf = io.BytesIO()
+    np.lib.format.write_array(buf, np.ascontiguousarray(a), allow_pickle=False)
+    return buf.getvalue()
+
+
+def tiny_frame(rng: np.random.Generator, n_ground: int = 300):
+    """A flat ground at GROUND_Z, one Car with points on its faces, one DontCare, one Van."""
+    ground = np.column_stack([
+        rng.uniform(-9.5, 9.5, n_ground), rng.uniform(-9.5, 9.5, n_ground),
+        np.full(n_ground, GROUND_Z), rng.uniform(0, 1, n_ground),
+    ])
+    car = np.array([3.0, 2.0, GROUND_Z + 0.78, 3.9, 1.6, 1.56, 0.3])
+    local = rng.uniform(-0.5, 0.5, (60, 3)) * car[3:6]
+    c, s = math.cos(car[6]), math.sin(car[6])
+    car_pts = np.column_stack([
+        car[0] + c * local[:, 0] - s * local[:, 1], car[1] + s * local[:, 0] + c * local[:, 1],
+        car[2] + local[:, 2], np.full(60, 0.5),
+    ])
+    boxes = np.array([car, [-5.0, -5.0, -1.0, 2.0, 2.0, 2.0, 0.0],
+                      [6.0, -6.0, -0.9, 5.0, 2.0, 1.8, 0.0]], np.float32)
+    points = np.concatenate([ground, car_pts]).astype(np.float32)
+    return points, boxes, ("Car", "DontCare", "Van")
+
+
+def write_shards(out: Path, *, n_shards: int, per_shard: int, seed: int = 0) -> list[str]:
+    """``n_shards`` tars of ``per_shard`` tiny frames; frame ids count 0.. over all shards."""
+    out.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(seed)
+    k = 0
+    for s in range(n_shards):
+        with wds.TarWriter(str(out / f"train-{s:06d}.tar"), mtime=0) as w:
+            for _ in range(per_shard):
+                points, boxes, names = tiny_frame(rng, n_ground=200 + 10 * k)
+                m = len(names)
+                w.write({
+                    "__key__": f"synthetic__d0__{k:06d}",
+                    "points.npy": npy(points), "boxes.npy": npy(boxes),
+                    "labels.json": json.dumps({
+                        "names": list(names), "truncation": [0.0] * m, "occlusion": [0] * m,
+                        "alpha_rad": [-10.0] * m, "bbox_2d": [[-1.0] * 4] * m,
+                        "score": [None] * m, "track_id": [-1] * m,
+                    }).encode(),
+                    "meta.json": json.dumps({
+                        "source": "synthetic", "drive": "d0", "frame_id": f"{k:06d}",
+                        "timestamp_s": 0.1 * k, "fov": "360", "calib": None,
+                        "format_version": 1, "extras": {},
+                    }).encode(),
+                })
+                k += 1
+    return sorted(str(p) for p in out.glob("*.tar"))
+
+
+def tiny_encoder(**kw) -> FrameEncoder:
+    return FrameEncoder(grid=TINY_GRID, classes=["Car", "Pedestrian", "Cyclist"],
+                        anchor_sizes=SIZES, window_m=2.0, **kw)
+
+
+# -- shard listing and decoding --------------------------------------------------------------------
+
+
+def test_expand_shards_directory_glob_and_braces(tmp_path):
+    urls = write_shards(tmp_path / "s", n_shards=3, per_shard=1)
+    (tmp_path / "s" / "notes.txt").write_text("not a shard")
+    assert expand_shards(str(tmp_path / "s")) == urls
+    assert expand_shards(str(tmp_path / "s" / "train-*.tar")) == urls
+    assert expand_shards(str(tmp_path / "s" / "train-{000000..000002}.tar")) == urls
+    with pytest.raises(ValueError, match="no \\*.tar"):
+        expand_shards(str(tmp_path))
+    with pytest.raises(ValueError, match="do not exist"):
+        expand_shards(str(tmp_path / "s" / "train-{000000..000004}.tar"))
+
+
+def test_decode_sample_roundtrip_and_missing_member(tmp_path):
+    urls = write_shards(tmp_path, n_shards=1, per_shard=2)
+    samples = list(wds.DataPipeline(wds.SimpleShardList(urls), wds.tarfile_to_samples()))
+    frame = decode_sample(samples[1])
+    points, boxes, names = tiny_frame(np.random.default_rng(0))  # frame 0 of the same rng
+    assert (frame.source, frame.drive, frame.frame_id) == ("synthetic", "d0", "000001")
+    assert frame.names == names and frame.boxes.dtype == np.float32
+    assert decode_sample(samples[0]).points.shape == (200 + 60, 4)
+    broken = dict(samples[0])
+    del broken["boxes.npy"]
+    with pytest.raises(ValueError, match="boxes.npy") as err:
+        decode_sample(broken)
+    assert urls[0] in str(err.value) and "synthetic__d0__000000" in str(err.value)
+
+
+# -- collate ---------------------------------------------------------------------------------------
+
+
+def _encoded(n_points: int, n_boxes: int, fid: str) -> EncodedFrame:
+    return EncodedFrame(
+        bev=np.ones((6, 4, 3), np.float32), ground_height=np.zeros((4, 3), np.float32),
+        anchors=np.zeros((5, 7), np.float32), anchor_valid=np.ones(5, bool),
+        anchor_class=np.zeros(5, np.int64),
+        gt_boxes=np.arange(7 * n_boxes, dtype=np.float32).reshape(n_boxes, 7) + 1,
+        gt_classes=np.arange(n_boxes, dtype=np.int64), points=np.ones((n_points, 4), np.float32),
+        frame_id=fid,
+    )
+
+
+def test_collate_pads_boxes_and_points():
+    batch = collate([_encoded(3, 2, "a"), _encoded(5, 0, "b")])
+    assert isinstance(batch, Batch) and len(batch) == 2
+    assert batch.bev.shape == (2, 6, 4, 3) and batch.anchors.shape == (2, 5, 7)
+    assert batch.gt_boxes.shape == (2, 2, 7) and batch.points.shape == (2, 5, 4)
+    assert batch.gt_classes.tolist() == [[0, 1], [IGNORED_CLASS, IGNORED_CLASS]]
+    assert torch.all(batch.gt_boxes[1] == 0) and batch.gt_boxes[0, 1, 0] == 8.0
+    assert batch.points_valid.tolist() == [[True] * 3 + [False] * 2, [True] * 5]
+    assert torch.all(batch.points[0, 3:] == 0)
+    assert batch.frame_ids == ["a", "b"]
+    assert batch.gt_classes.dtype == torch.int64 and batch.anchor_valid.dtype == torch.bool
+
+
+def test_collate_all_empty_and_mismatch():
+    batch = collate([_encoded(0, 0, "a"), _encoded(0, 0, "b")])
+    assert batch.gt_boxes.shape == (2, 0, 7) and batch.points.shape == (2, 0, 4)
+    odd = _encoded(1, 1, "c")
+    odd = EncodedFrame(**{**odd.__dict__, "anchors": np.zeros((6, 7), np.float32)})
+    with pytest.raises(ValueError, match="different encoders"):
+        collate([_encoded(1, 1, "a"), odd])
+    with pytest.raises(ValueError, match="at least one"):
+        collate([])
+
+
+# -- the encoder -----------------------------------------------------------------------------------
+
+
+def test_encoder_crops_points_and_filters_gt():
+    enc = tiny_encoder()
+    pts = np.array([[0, 0, 0, 1], [10.0, 0, 0, 1], [-10.0, 0, 0, 1], [0, 0, 3.5, 1],
+                     [9.99, -9.99, -2.99, 1]], np.float32)
+    assert enc.crop_points(pts).tolist() == pts[[0, 2, 4]].tolist()
+    boxes = np.array([[1, 1, 0, 1, 1, 1, 0], [2, 2, 0, 1, 1, 1, 0], [3, 3, 0, 1, 1, 1, 0],
+                      [30, 0, 0, 1, 1, 1, 0], [4, 4, 0, 1, 1, 1, 0]], np.float32)
+    kept, cls = enc.filter_gt(boxes, ("Cyclist", "DontCare", "Van", "Car", "Car"))
+    assert kept[:, 0].tolist() == [1.0, 3.0, 4.0]  # DontCare and the box outside are dropped
+    assert cls.tolist() == [2, IGNORED_CLASS, 0]
+
+
+def test_encoder_rejects_bad_settings_and_input():
+    with pytest.raises(ValueError, match="missing \\['Cyclist'\\]"):
+        FrameEncoder(grid=TINY_GRID, classes=["Car", "Cyclist"], anchor_sizes={"Car": [4, 2, 1.5]})
+    with pytest.raises(ValueError, match="ground must be"):
+        tiny_encoder(ground="mesh")
+    with pytest.raises(ValueError, match="points must be \\(N, 4\\)"):
+        tiny_encoder().encode(np.zeros((3, 3), np.float32), np.zeros((0, 7), np.float32), ())
+
+
+@pytest.mark.parametrize("ground", ["surface", "plane"])
+def test_encoder_empty_frame(ground):
+    enc = tiny_encoder(ground=ground)
+    e = enc.encode(np.zeros((0, 4), np.float32), np.zeros((0, 7), np.float32), (), frame_id="x")
+    n_x, n_y = TINY_GRID.shape
+    assert (n_x, n_y) == (50, 50)
+    assert e.bev.shape == (6, 50, 50) and e.bev.dtype == np.float32 and not e.bev.any()
+    assert e.ground_height.shape == (50, 50) and np.isfinite(e.ground_height).all()
+    assert e.anchors.shape[1] == 7 and np.isfinite(e.anchors).all()
+    assert not e.anchor_valid.any()
+    assert e.gt_boxes.shape == (0, 7) and e.gt_classes.shape == (0,) and e.points.shape == (0, 4)
+    batch = collate([e])
+    assert batch.gt_boxes.shape == (1, 0, 7) and batch.points_valid.shape == (1, 0)
+
+
+@pytest.mark.parametrize("ground", ["surface", "plane"])
+def test_encoder_flat_ground_frame(ground):
+    enc = tiny_encoder(ground=ground)
+    # Dense enough (about 8 ground points per m^2) that every 2 m min-filter window sees the
+    # ground: a window holding only the car's points would rightly put the surface on them.
+    points, boxes, names = tiny_frame(np.random.default_rng(1), n_ground=3000)
+    e = enc.encode(points, boxes, names, frame_id="synthetic/d0/000001")
+    # Anchors: 0.5 m lattice over 20 x 20 m, 3 sizes x 2 yaws, the same A for every frame.
+    a = e.anchors.shape[0]
+    assert a == enc.encode(points[:5], boxes[:0], ()).anchors.shape[0]
+    assert e.anchor_class.shape == (a,) and set(e.anchor_class.tolist()) == {0, 1, 2}
+    # Flat ground: kept anchors stand on it (z = ground + h / 2).
+    kept = e.anchors[e.anchor_valid]
+    assert len(kept) > 0
+    np.testing.assert_allclose(kept[:, 2] - kept[:, 5] / 2, GROUND_Z, atol=0.05)
+    # The ground under the points is at GROUND_Z; BEV density is set exactly where points fall.
+    i, j, inside = TINY_GRID.cell_index(points)
+    np.testing.assert_allclose(e.ground_height[i[inside], j[inside]], GROUND_Z, atol=0.05)
+    occupied = np.zeros(TINY_GRID.shape, bool)
+    occupied[i[inside], j[inside]] = True
+    assert np.array_equal(e.bev[-1] > 0, occupied)
+    # GT: DontCare dropped, Van ignored (-1).
+    assert e.gt_classes.tolist() == [0, IGNORED_CLASS]
+    np.testing.assert_array_equal(e.gt_boxes, boxes[[0, 2]])
+
+
+def test_encoder_does_not_change_inputs():
+    points, boxes, names = tiny_frame(np.random.default_rng(2))
+    p0, b0 = points.copy(), boxes.copy()
+    tiny_encoder().encode(points, boxes, names)
+    assert np.array_equal(points, p0) and np.array_equal(boxes, b0)
+
+
+# -- the data module -------------------------------------------------------------------------------
+
+
+def tiny_module(tmp_path: Path, **kw) -> ShardDataModule:
+    args = dict(train_shards=str(tmp_path), val_shards=str(tmp_path), test_shards=str(tmp_path),
+                predict_shards=str(tmp_path), batch_size=2, num_workers=0, epoch_length=3,
+                augment=False, seed=7, **TINY)
+    args.update(kw)
+    return ShardDataModule(**args)
+
+
+def test_module_init_does_no_io_and_exposes_grid(tmp_path):
+    dm = ShardDataModule(train_shards=str(tmp_path / "absent"), **TINY)
+    assert dm.grid == TINY_GRID and dm.encoder.grid == TINY_GRID
+    assert dm.hparams.cell_size_m == 0.4 and dm.hparams.classes == ["Car", "Pedestrian", "Cyclist"]
+    with pytest.raises(ValueError, match="absent"):
+        dm.setup("fit")
+
+
+def test_module_val_reads_every_frame_once_in_order(tmp_path):
+    write_shards(tmp_path, n_shards=2, per_shard=3)
+    dm = tiny_module(tmp_path)
+    dm.setup("validate")
+    batches = list(dm.val_dataloader())
+    assert [len(b) for b in batches] == [2, 2, 2]
+    ids = [f for b in batches for f in b.frame_ids]
+    assert ids == [f"synthetic/d0/{k:06d}" for k in range(6)]
+    b = batches[0]
+    a = b.anchors.shape[1]
+    assert b.bev.shape == (2, 6, 50, 50) and b.ground_height.shape == (2, 50, 50)
+    assert b.anchors.shape == (2, a, 7) and b.anchor_valid.shape == (2, a)
+    assert b.anchor_class.shape == (2, a) and b.anchor_class.dtype == torch.int64
+    assert b.gt_boxes.shape == (2, 2, 7) and b.gt_classes.tolist() == [[0, -1], [0, -1]]
+    # Frame k has 200 + 10 k ground points and 60 car points, all inside the grid.
+    assert b.points.shape == (2, 270, 4)
+    assert b.points_valid.sum(dim=1).tolist() == [260, 270]
+
+
+def test_module_train_epoch_length_and_seed(tmp_path):
+    write_shards(tmp_path, n_shards=3, per_shard=2)
+
+    def epoch_ids(seed, num_workers=0):
+        dm = tiny_module(tmp_path, seed=seed, num_workers=num_workers)
+        dm.setup("fit")
+        loader = dm.train_dataloader()
+        return [[f for b in loader for f in b.frame_ids] for _ in range(2)]
+
+    e0, e1 = epoch_ids(7)
+    assert len(e0) == 3 * 2 and len(e1) == 6  # epoch_length batches of batch_size frames
+    assert epoch_ids(7) == [e0, e1]  # same seed, same stream
+    assert e0 != e1  # the epoch enters the seed
+    assert epoch_ids(8)[0] != e0
+    w0, _ = epoch_ids(7, num_workers=2)
+    assert len(w0) == 6 and set(w0) <= {f"synthetic/d0/{k:06d}" for k in range(6)}
+
+
+def test_module_train_with_flip_rotation_scale(tmp_path):
+    write_shards(tmp_path, n_shards=1, per_shard=2)
+    wide = dict(x_range_m=[-20.0, 20.0], y_range_m=[-20.0, 20.0])  # holds every rotated point
+    dm = tiny_module(tmp_path, augment=True, gt_database=None, epoch_length=2, batch_size=1,
+                     rotation_max_deg=30.0, scale_range=[0.9, 1.1], **wide)
+    plain = tiny_module(tmp_path, augment=False, batch_size=1, **wide)
+    for m in (dm, plain):
+        m.setup("fit")
+    aug = list(dm.train_dataloader())
+    ref = {b.frame_ids[0]: b for b in plain.val_dataloader()}
+    assert len(aug) == 2
+    for b in aug:
+        r = ref[b.frame_ids[0]]
+        n = int(r.points_valid.sum())
+        assert int(b.points_valid.sum()) == n
+        # Flip, rotation about z and scale move point k to factor * R (point k): the ratio of
+        # the distances from the sensor is one factor for all points, in [0.9, 1.1].
+        ratio = torch.linalg.norm(b.points[0, :n, :3], dim=1) / torch.linalg.norm(
+            r.points[0, :n, :3], dim=1)
+        assert 0.9 - 1e-4 <= ratio.mean().item() <= 1.1 + 1e-4
+        torch.testing.assert_close(ratio, torch.full_like(ratio, ratio.mean().item()))
+        assert not torch.equal(b.points[0, :n], r.points[0, :n])
+        torch.testing.assert_close(b.points[0, :n, 3], r.points[0, :n, 3])
