@@ -180,3 +180,48 @@ def test_wrong_format_source_is_a_clear_error(tmp_path, capsys):
     )
     assert rc == 2 and "not a KITTI object folder" in capsys.readouterr().err
     assert not (tmp_path / "o" / "manifest.json").exists()
+
+
+def test_sigkilled_build_resumes_to_same_bytes(tmp_path):
+    """Kill the pipeline process (SIGKILL, no clean-up) once two shards are recorded, rerun it,
+    and compare every byte with an uninterrupted build."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    args = ["--source", "kitti-object", "--root", str(KITTI_OBJECT), "--mcap",
+            "--shard-size-mb", "0.3", "--no-progress"]  # fmt: skip
+    cut = tmp_path / "cut"
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            str(REPO_ROOT / "pipelines" / "build_shards.py"),
+            *args,
+            "--out",
+            str(cut),
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and proc.poll() is None:
+            man = load_manifest(cut) if (cut / "manifest.json").is_file() else None
+            if man and sum(e["kind"] == "shard" for e in man.files.values()) >= 2:
+                os.kill(proc.pid, signal.SIGKILL)
+                break
+            time.sleep(0.005)
+    finally:
+        proc.wait(timeout=60)
+    assert proc.returncode == -signal.SIGKILL, "the build ended before it could be killed"
+    assert not load_manifest(cut).complete
+    pipe = load_pipeline()
+    assert pipe.main([*args, "--out", str(cut)]) == 0
+    assert pipe.main([*args, "--out", str(tmp_path / "clean")]) == 0
+
+    def tree(root):
+        return {p.relative_to(root): p.read_bytes() for p in root.rglob("*") if p.is_file()}
+
+    assert tree(cut) == tree(tmp_path / "clean")

@@ -1,0 +1,3 @@
+# Stack after a data config: the uniplanar baseline of the paper's ablation (one RANSAC plane).
+data:
+  ground: plane

@@ -1,0 +1,39 @@
+# A small CPU demo: a 40 x 30 m region at 0.2 m, Car only, a tiny detector, a few hundred steps.
+data:
+  train_shards: runs/demo/shards/shards/train-*.tar
+  val_shards: runs/demo/shards/shards/val-*.tar
+  predict_shards: runs/demo/shards/shards/val-*.tar
+  classes: [Car]
+  anchor_sizes:
+    Car: [3.9, 1.6, 1.56]
+  x_range_m: [-20.0, 20.0]
+  y_range_m: [-15.0, 15.0]
+  cell_size_m: 0.2
+  ground: surface
+  batch_size: 1
+  num_workers: 1
+  epoch_length: 50
+  augment: false
+model:
+  encoder_widths: [16, 32, 32]
+  encoder_convs_per_stage: 1
+  feature_channels: 16
+  rpn_hidden: [64]
+  rpn_batch_size: 128
+  rpn_pre_nms_top_n: [1024, 512]
+  rpn_post_nms_top_n: [128, 64]
+  roi_hidden: [64]
+  roi_batch_size: 64
+  score_threshold: 0.3
+  learning_rate: 0.003
+trainer:
+  accelerator: cpu
+  devices: 1
+  max_steps: 300
+  log_every_n_steps: 10
+  default_root_dir: runs/demo
+  callbacks:
+    - class_path: lightning.pytorch.callbacks.ModelCheckpoint
+      init_args:
+        save_last: true
+        every_n_train_steps: 50
