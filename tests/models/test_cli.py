@@ -178,6 +178,7 @@ def test_predict_writes_kitti_files_the_readers_read_back(config):
     cli.trainer.save_checkpoint(ckpt)
     out = run / "out"
     main(["predict", "--config", str(cfg), f"--ckpt_path={ckpt}",
+          f"--trainer.default_root_dir={run}",  # its config.yaml goes there, not into the cwd
           f"--prediction_writer.output_dir={out}", "--model.score_threshold=0.0"])
     folder = out / "synthetic" / "toy"
     labels = sorted((folder / "label_2").glob("*.txt"))
