@@ -182,10 +182,38 @@ def camera_fov_mask(
 ) -> np.ndarray:
     """(N,) bool: the points that project into the left colour image, in front of the camera."""
     width, height = image_size
-    uv, depth = project_to_image(points, calib)
+    p = np.asarray(points)
+    if p.ndim != 2 or p.shape[1] < 3:
+        raise ValueError(f"points: expected an (N, >=3) array, got shape {p.shape}")
+    # A cheap float32 pass keeps the candidates (a sixth of a 360-degree sweep), with a margin
+    # of a pixel plus one unit, far above float32 rounding (< 0.05 units out to 150 m); the exact
+    # float64 projection of project_to_image then decides on those alone, so the mask is the same,
+    # bit for bit, as projecting every point (tests/datasets/test_issue_gaps.py).
+    m = np.asarray(calib.P2_from_lidar, np.float64).astype(np.float32)
+    coef = np.zeros((p.shape[1], 3), np.float32)  # (C, 3): zero for intensity and beyond
+    coef[:3] = m[[2, 0, 1], :3].T
+    contiguous = p.dtype == np.float32 and p.flags.c_contiguous
+    if contiguous and p.shape[1] > 3 and not np.isfinite(p[:, 3:]).all():
+        contiguous = False  # a NaN intensity must not hide its point: 0 * NaN is NaN
+    # (3, N), rows contiguous: depth, u * depth, v * depth
+    q = coef.T @ p.T if contiguous else coef[:3].T @ p[:, :3].astype(np.float32).T
+    q += m[[2, 0, 1], 3][:, None]
+    depth, u_num, v_num = q
+    abs_depth = np.abs(depth)
+    with np.errstate(invalid="ignore"):
+        candidate = depth > -0.01
+        candidate &= u_num >= -abs_depth - 1
+        candidate &= u_num <= (width + 1) * abs_depth + 1
+        candidate &= v_num >= -abs_depth - 1
+        candidate &= v_num <= (height + 1) * abs_depth + 1
+    idx = np.flatnonzero(candidate)
+    uv, depth_c = project_to_image(p[idx], calib)
     u, v = uv[:, 0], uv[:, 1]
     with np.errstate(invalid="ignore"):
-        return (depth > 0) & (u >= 0) & (u < width) & (v >= 0) & (v < height)
+        keep = (depth_c > 0) & (u >= 0) & (u < width) & (v >= 0) & (v < height)
+    mask = np.zeros(len(p), dtype=bool)
+    mask[idx[keep]] = True
+    return mask
 
 
 def crop_to_camera_fov(

@@ -189,37 +189,64 @@ def _entry(digest: FileDigest, kind: str, split: str, **extra) -> dict:
     return {"sha256": digest.sha256, "size": digest.size, "kind": kind, "split": split, **extra}
 
 
-def run_shard_unit(source: FrameSource, unit: ShardUnit, out_dir: str) -> dict[str, dict]:
-    """Write one shard and its rows files; return their manifest entries."""
+@dataclass(frozen=True)
+class PreparedFrame:
+    """One frame made ready for its shard: the webdataset sample and its three kinds of rows."""
+
+    sample: dict
+    frame_row: dict
+    objects: dict
+    gt_columns: dict
+
+
+def prepare_frame(source: FrameSource, unit: ShardUnit, frame_id: str) -> PreparedFrame:
+    """Load one frame of ``unit`` and encode its sample, index rows and GT database rows."""
+    frame = source.load(unit.drive, frame_id)
+    sample = frame_to_sample(frame)
+    key = sample["__key__"]
+    crc = {f"{key}.{k}": zlib.crc32(v) for k, v in sample.items() if not k.startswith("__")}
+    gt = gt_database.gt_rows(frame, split=unit.split)
+    rows = index.frame_rows(
+        frame,
+        split=unit.split,
+        shard=unit.tar,
+        n_points_in_box=gt.n_points_in_box,
+        member_crc32=crc,
+    )
+    return PreparedFrame(
+        sample=sample, frame_row=rows.frame, objects=rows.objects, gt_columns=gt.columns
+    )
+
+
+def run_shard_unit(
+    source: FrameSource,
+    unit: ShardUnit,
+    out_dir: str,
+    prepared: Iterable[PreparedFrame] | None = None,
+) -> dict[str, dict]:
+    """Write one shard and its rows files; return their manifest entries.
+
+    ``prepared`` gives the unit's frames already prepared (:func:`prepare_frame`, in
+    ``unit.frame_ids`` order), e.g. by a process pool; by default they are prepared here.
+    """
     out = Path(out_dir)
+    if prepared is None:
+        prepared = (prepare_frame(source, unit, fid) for fid in unit.frame_ids)
     frame_rows, object_cols, gt_cols = [], [], []
     keys = []
 
     def samples() -> Iterable[dict]:
-        for fid in unit.frame_ids:
-            frame = source.load(unit.drive, fid)
-            sample = frame_to_sample(frame)
-            crc = {
-                f"{sample['__key__']}.{k}": zlib.crc32(v)
-                for k, v in sample.items()
-                if not k.startswith("__")
-            }
-            gt = gt_database.gt_rows(frame, split=unit.split)
-            rows = index.frame_rows(
-                frame,
-                split=unit.split,
-                shard=unit.tar,
-                n_points_in_box=gt.n_points_in_box,
-                member_crc32=crc,
-            )
-            frame_rows.append(rows.frame)
-            object_cols.append(rows.objects)
-            gt_cols.append(gt.columns)
-            keys.append(sample["__key__"])
-            yield sample
+        for p in prepared:
+            frame_rows.append(p.frame_row)
+            object_cols.append(p.objects)
+            gt_cols.append(p.gt_columns)
+            keys.append(p.sample["__key__"])
+            yield p.sample
 
     entries = {}
     tar_digest = tar_writer.write_tar(out / unit.tar, samples())
+    if len(keys) != len(unit.frame_ids):
+        raise ValueError(f"{unit.tar}: {len(keys)} frames prepared, expected {len(unit.frame_ids)}")
     if len(set(keys)) != len(keys):
         raise ValueError(f"{unit.tar}: two frames share a key in drive {unit.drive!r}")
     n = len(keys)
@@ -250,6 +277,58 @@ def _run(args) -> tuple[int, dict[str, dict]]:
     if isinstance(unit, ShardUnit):
         return len(unit.frame_ids), run_shard_unit(source, unit, out_dir)
     return 0, run_mcap_unit(source, unit, out_dir)
+
+
+# The source of a parallel build, inherited by the forked pool workers, so that a task carries
+# only a frame id (an in-memory source would otherwise be pickled with every task).
+_POOL_SOURCE: FrameSource | None = None
+
+
+def _pool_prepare(args) -> PreparedFrame:
+    unit, frame_id = args
+    return prepare_frame(_POOL_SOURCE, unit, frame_id)
+
+
+def _pool_mcap(args) -> tuple[int, dict[str, dict]]:
+    unit, out_dir = args
+    return 0, run_mcap_unit(_POOL_SOURCE, unit, out_dir)
+
+
+def _run_parallel(
+    source: FrameSource, todo: Sequence, out_dir: str, workers: int, done: Callable
+) -> None:
+    """Build ``todo`` with ``workers`` processes.
+
+    The frames are prepared in the pool (loading, cropping, encoding, points in boxes), in order,
+    one task per frame; this process writes each shard from them, so that even a single shard
+    uses every worker, and the bytes are those of a serial build. MCAP units run whole in the
+    pool, started first. At most two shards' frames are in flight at a time.
+    """
+    global _POOL_SOURCE
+    shard_units = [u for u in todo if isinstance(u, ShardUnit)]
+    mcap_units = [u for u in todo if not isinstance(u, ShardUnit)]
+    _POOL_SOURCE = source
+    try:
+        ctx = multiprocessing.get_context("fork")
+        with ctx.Pool(workers) as pool:
+            mcaps = [pool.apply_async(_pool_mcap, ((u, out_dir),)) for u in mcap_units]
+            streams = {}
+
+            def start(k: int) -> None:
+                if k < len(shard_units):
+                    u = shard_units[k]
+                    streams[k] = pool.imap(_pool_prepare, [(u, fid) for fid in u.frame_ids])
+
+            start(0)
+            start(1)
+            for k, unit in enumerate(shard_units):
+                entries = run_shard_unit(source, unit, out_dir, prepared=streams.pop(k))
+                start(k + 2)
+                done(len(unit.frame_ids), entries)
+            for result in mcaps:
+                done(*result.get())
+    finally:
+        _POOL_SOURCE = None
 
 
 def manifest_name(part: tuple[int, int] | None) -> str:
@@ -359,16 +438,13 @@ def build_shards(
         if on_unit_done is not None:
             on_unit_done(entries)
 
-    jobs = [(source, u, str(out)) for u in todo]
+    n_todo = n_todo_frames + len([u for u in todo if not isinstance(u, ShardUnit)])
     try:
-        if workers <= 1 or len(jobs) <= 1:
-            for job in jobs:
-                done(*_run(job))
+        if workers <= 1 or n_todo <= 1:
+            for unit in todo:
+                done(*_run((source, unit, str(out))))
         else:
-            ctx = multiprocessing.get_context("fork")
-            with ctx.Pool(min(workers, len(jobs))) as pool:
-                for result in pool.imap_unordered(_run, jobs):
-                    done(*result)
+            _run_parallel(source, todo, str(out), min(workers, n_todo), done)
     finally:
         if bar is not None:
             bar.close()

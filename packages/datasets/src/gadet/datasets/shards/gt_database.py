@@ -60,10 +60,39 @@ class GtRows:
     n_points_in_box: np.ndarray
 
 
+def points_in_boxes_banded(points: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+    """The same (N, M) bool as ``gadet.geometry.boxes.points_in_boxes``, faster on large scenes.
+
+    Each box is tested only against the points of the x-band ``|x - x_box| <= r`` (``r``: half
+    the BEV diagonal, plus a margin), found by binary search in the points sorted by x; outside
+    that band no point can be inside. ``points_in_boxes`` is elementwise, so testing a subset
+    gives the same answers for the points tested.
+    """
+    p = np.asarray(points)
+    b = np.asarray(boxes).reshape(-1, 7)
+    n, m = len(p), len(b)
+    if n == 0 or m == 0 or n * m < 50_000 or not np.isfinite(b).all():
+        # small cases, and the original's checks and errors
+        return points_in_boxes(p, b)
+    out = np.zeros((n, m), dtype=bool)
+    x = p[:, 0].astype(np.float64)
+    order = np.argsort(x, kind="stable")
+    xs = x[order]
+    bb = b.astype(np.float64)
+    radius = 0.5 * np.hypot(bb[:, 3], bb[:, 4]) * (1 + 1e-6) + 1e-6
+    lo = np.searchsorted(xs, bb[:, 0] - radius, side="left")
+    hi = np.searchsorted(xs, bb[:, 0] + radius, side="right")
+    for j in range(m):
+        if hi[j] > lo[j]:
+            idx = order[lo[j] : hi[j]]
+            out[idx, j] = points_in_boxes(p[idx], b[j : j + 1])[:, 0]
+    return out
+
+
 def gt_rows(frame: Frame, *, split: str) -> GtRows:
     """GT database rows for one frame (one per object that is not DontCare)."""
     boxes = np.asarray(frame.boxes, np.float32).reshape(-1, 7)
-    inside = points_in_boxes(frame.points, boxes)  # (N, M)
+    inside = points_in_boxes_banded(frame.points, boxes)  # (N, M)
     counts = inside.sum(axis=0).astype(np.int64)
     keep = [i for i, n in enumerate(frame.names) if n not in IGNORED_CLASSES]
     key = frame_key(frame)

@@ -24,7 +24,7 @@ CLASS_NAMES = {
 
 
 def plot_bev(
-    frame: Frame, path: str | PathLike, *, extent_m: float = 50.0, dpi: int = 90,
+    frame: Frame, path: str | PathLike, *, extent_m: float = 50.0, dpi: int = 110,
     title: str | None = None,
 ) -> None:
     """Save a BEV scatter of ``frame``'s points coloured by class, with its boxes in black.
@@ -53,15 +53,20 @@ def plot_bev(
     sem = frame.point_labels & 0xFFFF
     inside = (np.abs(pts[:, 0]) < extent_m) & (np.abs(pts[:, 1]) < extent_m)
     colours = np.array([CLASS_COLOURS.get(int(c), (128, 128, 128)) for c in range(260)]) / 255.0
-    fig, ax = plt.subplots(figsize=(6.4, 6.4))
-    ax.scatter(pts[inside, 0], pts[inside, 1], c=colours[np.minimum(sem[inside], 259)], s=0.15,
+    fig, ax = plt.subplots(figsize=(7.2, 7.2))
+    ax.scatter(pts[inside, 0], pts[inside, 1], c=colours[np.minimum(sem[inside], 259)], s=0.5,
                linewidths=0, rasterized=True)
     for c in corners_bev(frame.boxes):
-        ax.plot(*np.vstack([c, c[:1]]).T, color="k", lw=0.6)
+        ax.plot(*np.vstack([c, c[:1]]).T, color="k", lw=0.8)
+    ax.plot([0], [0], marker="^", color="k", ms=6, ls="none", label="sensor (1.73 m up)")
     present = sorted(set(np.unique(sem[inside]).tolist()) & set(CLASS_NAMES))
     for c in present:
-        ax.scatter([], [], color=np.array(CLASS_COLOURS[c]) / 255.0, s=12, label=CLASS_NAMES[c])
-    ax.legend(loc="upper right", fontsize=6, markerscale=1.2, ncol=2, framealpha=0.8)
+        ax.scatter([], [], color=np.array(CLASS_COLOURS[c]) / 255.0, s=16, label=CLASS_NAMES[c])
+    b = np.asarray(frame.boxes).reshape(-1, 7)
+    n_shown = int(((np.abs(b[:, 0]) < extent_m) & (np.abs(b[:, 1]) < extent_m)).sum())
+    ax.plot([], [], color="k", lw=0.8, label=f"labelled boxes ({n_shown} in view)")
+    ax.legend(loc="upper right", fontsize=7, markerscale=1.2, ncol=2, framealpha=0.85)
+    ax.grid(True, lw=0.3, alpha=0.4)
     ax.set_xlim(-extent_m, extent_m)
     ax.set_ylim(-extent_m, extent_m)
     ax.set_aspect("equal")

@@ -1,0 +1,234 @@
+"""Gaps found auditing issues 3, 5 and 7, and the build's fast paths (bench/bench_build.py).
+
+- ``camera_fov_mask`` prefilters in float32 and projects only the candidates exactly: it must
+  equal projecting every point, on the real frames and on points placed on the image's edges;
+- ``points_in_boxes_banded`` (GT database and index counts) must equal the dense test;
+- a ``--workers 2`` build prepares the frames of one shard in a pool: same bytes as a serial
+  build, a killed parallel build resumes to those bytes, and a frame that fails to load stops
+  the build with its own error and leaves the last good state;
+- a shard listed in the manifest but gone from disk is named by ``--verify``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gadet.datasets.frame import Frame, ObjectMeta
+from gadet.datasets.kitti.convert import project_to_image
+from gadet.datasets.kitti.object import KittiObjectDataset, camera_fov_mask
+from gadet.datasets.shards import build_shards, load_manifest, verify_shards
+from gadet.datasets.shards.gt_database import points_in_boxes_banded
+from gadet.datasets.shards.sources import InMemorySource
+from gadet.geometry.boxes import points_in_boxes
+
+REPO = Path(__file__).resolve().parents[2]
+KITTI = REPO.parent / "shared" / "data" / "kitti_object"
+W, H = 1242, 375
+
+
+def full_projection_mask(points, calib, image_size) -> np.ndarray:
+    """The definition (README "Facts"): project every point, keep depth > 0 and in-image."""
+    uv, depth = project_to_image(points, calib)
+    u, v = uv[:, 0], uv[:, 1]
+    with np.errstate(invalid="ignore"):
+        return (depth > 0) & (u >= 0) & (u < image_size[0]) & (v >= 0) & (v < image_size[1])
+
+
+@pytest.fixture(scope="module")
+def kitti_360():
+    return KittiObjectDataset(KITTI, split="training", crop_fov=False)
+
+
+def test_fov_mask_equals_projecting_every_point_on_the_real_frames(kitti_360):
+    for i in range(len(kitti_360)):
+        f = kitti_360[i]
+        size = f.extras["image_size"]
+        fast = camera_fov_mask(f.points, f.calib, size)
+        np.testing.assert_array_equal(fast, full_projection_mask(f.points, f.calib, size))
+        # velodyne_reduced holds 17,238 to 20,285 points (README)
+        assert 17_238 <= fast.sum() <= 20_285
+
+
+def test_fov_mask_on_the_image_edges_and_odd_points(kitti_360):
+    calib = kitti_360[0].calib
+    rng = np.random.default_rng(0)
+    n = 2000
+    # pixels on the four edges (and just either side), back-projected to depths 0.05 to 150 m
+    u = np.concatenate([np.zeros(n), np.full(n, W), rng.uniform(0, W, 2 * n)])
+    v = np.concatenate([rng.uniform(0, H, 2 * n), np.zeros(n), np.full(n, H)])
+    u += rng.choice([-1e-9, 0.0, 1e-9], len(u))
+    v += rng.choice([-1e-9, 0.0, 1e-9], len(v))
+    depth = rng.uniform(0.05, 150.0, len(u))
+    m = calib.P2_from_lidar
+    rhs = np.stack([u * depth, v * depth, depth], axis=1) - m[:, 3]
+    xyz = np.linalg.solve(m[:, :3], rhs.T).T
+    edge = np.hstack([xyz, rng.uniform(0, 1, (len(xyz), 1))]).astype(np.float32)
+    odd = np.array(
+        [[np.nan, 0, 0, 0.5], [10, 0, 0, np.nan], [10, 0, 0, np.inf], [0, 0, 0, 0.1],
+         [1e4, 0, 0, 0.2], [-1e4, 3e3, 0, 0.2], [0.3, 0, -1.7, 0.0]], np.float32)  # fmt: skip
+    scatter = rng.normal(0, 40, (20_000, 4)).astype(np.float32)
+    pts = np.vstack([edge, odd, scatter])
+    fast = camera_fov_mask(pts, calib, (W, H))
+    np.testing.assert_array_equal(fast, full_projection_mask(pts, calib, (W, H)))
+    assert 0.2 * len(edge) < fast[: len(edge)].sum() < 0.9 * len(edge)  # both sides are there
+    assert fast[len(edge) + 1]  # a NaN intensity does not hide a point 10 m ahead
+    # float64 input and a non-contiguous view give the same mask
+    np.testing.assert_array_equal(camera_fov_mask(pts.astype(np.float64), calib, (W, H)), fast)
+    wide = np.hstack([pts, pts])[:, :4]
+    np.testing.assert_array_equal(camera_fov_mask(wide, calib, (W, H)), fast)
+    assert camera_fov_mask(np.zeros((0, 4), np.float32), calib, (W, H)).shape == (0,)
+    with pytest.raises(ValueError, match="expected an \\(N, >=3\\) array"):
+        camera_fov_mask(np.zeros((5, 2), np.float32), calib, (W, H))
+
+
+def test_banded_points_in_boxes_equals_the_dense_test(kitti_360):
+    rng = np.random.default_rng(1)
+    for i in (0, 1, 2):
+        f = kitti_360[i]
+        np.testing.assert_array_equal(points_in_boxes_banded(f.points, f.boxes),
+                                      points_in_boxes(f.points, f.boxes))
+    pts = rng.uniform(-30, 30, (60_000, 4)).astype(np.float32)
+    boxes = np.hstack([rng.uniform(-30, 30, (80, 2)), rng.uniform(-2, 2, (80, 1)),
+                       rng.uniform(0.3, 12, (80, 3)), rng.uniform(-4, 4, (80, 1))])
+    boxes = boxes.astype(np.float32)
+    # points exactly on a box's faces and corners (boundaries are inside)
+    b = boxes[0].astype(np.float64)
+    c, s = np.cos(b[6]), np.sin(b[6])
+    local = np.array([[sx * b[3] / 2, sy * b[4] / 2, sz * b[5] / 2]
+                      for sx in (-1, 0, 1) for sy in (-1, 0, 1) for sz in (-1, 0, 1)])
+    world = np.stack([b[0] + c * local[:, 0] - s * local[:, 1],
+                      b[1] + s * local[:, 0] + c * local[:, 1], b[2] + local[:, 2]], axis=1)
+    pts = np.vstack([pts, np.hstack([world, np.zeros((len(world), 1))]).astype(np.float32)])
+    dense = points_in_boxes(pts, boxes)
+    np.testing.assert_array_equal(points_in_boxes_banded(pts, boxes), dense)
+    assert dense.sum() > 1000
+    assert points_in_boxes_banded(pts[:0], boxes).shape == (0, 80)
+    assert points_in_boxes_banded(pts, boxes[:0]).shape == (len(pts), 0)
+    bad = boxes.copy()
+    bad[3, 2] = np.nan
+    with pytest.raises(ValueError, match="finite"):
+        points_in_boxes_banded(pts, bad)
+
+
+# --- parallel builds --------------------------------------------------------------------------
+
+
+def small_frame(i: int, drive: str = "d0") -> Frame:
+    rng = np.random.default_rng(i)
+    pts = rng.uniform([-20, -20, -2, 0], [20, 20, 1, 1], (3000, 4)).astype(np.float32)
+    boxes = np.array([[5 + i % 7, 2, -1, 4, 2, 1.5, 0.3], [-8, -3, -1.2, 0.8, 0.6, 1.7, -2.0]],
+                     np.float32)
+    return Frame(points=pts, boxes=boxes, names=("Car", "Pedestrian"), meta=ObjectMeta.empty(2),
+                 source="synthetic", drive=drive, frame_id=f"{i:010d}",
+                 timestamp_s=100.0 + 0.1 * i, extras={"T_world_lidar": np.eye(4)})
+
+
+def tree_bytes(root: Path) -> dict[str, bytes]:
+    return {p.relative_to(root).as_posix(): p.read_bytes()
+            for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+class Killed(Exception):
+    pass
+
+
+class FailingSource(InMemorySource):
+    """Loads every frame but one, which raises as a corrupt file would."""
+
+    def __init__(self, frames, bad_id: str) -> None:
+        super().__init__(frames)
+        self.bad_id = bad_id
+
+    def load(self, drive: str, frame_id: str) -> Frame:
+        if frame_id == self.bad_id:
+            raise ValueError(f"velodyne/{frame_id}.bin: 7 bytes, not a multiple of 16")
+        return super().load(drive, frame_id)
+
+
+def test_one_shard_built_by_two_workers_is_the_serial_build(tmp_path):
+    frames = [small_frame(i) for i in range(12)]
+    src = InMemorySource(frames)
+    serial = build_shards(src, tmp_path / "a", split="train", mcap=True, workers=1)
+    parallel = build_shards(src, tmp_path / "b", split="train", mcap=True, workers=2)
+    assert serial.n_units_built == parallel.n_units_built == 2  # one shard, one MCAP
+    a, b = tree_bytes(tmp_path / "a"), tree_bytes(tmp_path / "b")
+    assert a.keys() == b.keys() and a == b
+    assert verify_shards(tmp_path / "b").ok
+    # several shards over two drives, more workers than frames in a shard
+    frames = [small_frame(i, d) for d in ("d0", "d1") for i in range(5)]
+    src = InMemorySource(frames)
+    build_shards(src, tmp_path / "c", split="train", shard_size_mb=0.1, mcap=True, workers=1)
+    build_shards(src, tmp_path / "d", split="train", shard_size_mb=0.1, mcap=True, workers=3)
+    assert tree_bytes(tmp_path / "c") == tree_bytes(tmp_path / "d")
+    assert len(load_manifest(tmp_path / "d").splits["train"]["shards"]) > 2
+
+
+def test_killed_parallel_build_resumes_to_the_same_bytes(tmp_path):
+    frames = [small_frame(i, d) for d in ("d0", "d1") for i in range(6)]
+    src = InMemorySource(frames)
+    build_shards(src, tmp_path / "clean", split="train", shard_size_mb=0.1, mcap=True)
+    seen = []
+
+    def kill_after_two(entries):
+        seen.append(entries)
+        if len(seen) == 2:
+            raise Killed
+
+    cut = tmp_path / "cut"
+    with pytest.raises(Killed):
+        build_shards(src, cut, split="train", shard_size_mb=0.1, mcap=True, workers=2,
+                     on_unit_done=kill_after_two)
+    man = load_manifest(cut)
+    assert not man.complete and len(man.files) >= 2
+    again = build_shards(src, cut, split="train", shard_size_mb=0.1, mcap=True, workers=2)
+    assert again.n_units_skipped == 2  # the two recorded units are kept, the rest rebuilt
+    assert tree_bytes(cut) == tree_bytes(tmp_path / "clean")
+
+
+def test_a_frame_failing_in_a_worker_stops_the_build_cleanly(tmp_path):
+    frames = [small_frame(i) for i in range(10)]
+    out = tmp_path / "out"
+    good = build_shards(InMemorySource(frames[:4]), out, split="a", workers=2)
+    assert good.n_frames_built == 4
+    before = tree_bytes(out)
+    with pytest.raises(ValueError, match="0000000006.bin: 7 bytes"):
+        build_shards(FailingSource(frames, "0000000006"), out, split="b", workers=2)
+    assert not list(out.rglob(".*tmp-*")) and not list(out.rglob("*.tmp*"))
+    after = tree_bytes(out)
+    for rel, data in before.items():  # split "a" untouched
+        if rel.startswith(("shards/a-", "rows/a-")):
+            assert after[rel] == data
+    man = load_manifest(out)
+    assert not man.splits["b"]["complete"]
+    for rel in man.files:
+        assert man.verify_file(out, rel) is None, rel
+    assert not any(rel.startswith("shards/b-") for rel in man.files)
+
+
+def test_verify_names_a_shard_gone_from_disk(tmp_path):
+    frames = [small_frame(i, d) for d in ("d0", "d1") for i in range(3)]
+    build_shards(InMemorySource(frames), tmp_path, split="train", shard_size_mb=0.1)
+    shard = sorted((tmp_path / "shards").glob("*.tar"))[1]
+    shard.unlink()
+    report = verify_shards(tmp_path)
+    assert not report.ok
+    rel = f"shards/{shard.name}"
+    assert any(e.startswith(f"{rel}: listed in the manifest but missing on disk")
+               for e in report.errors), report.errors
+
+
+def test_prepared_frames_are_the_serial_ones():
+    # the pool's unit of work gives exactly what the serial path writes
+    from gadet.datasets.shards.build import make_plan, prepare_frame
+
+    frames = [small_frame(i) for i in range(3)]
+    src = InMemorySource(frames)
+    unit = make_plan(src, split="train").shards[0]
+    p = prepare_frame(src, unit, unit.frame_ids[1])
+    assert p.sample["__key__"] == "synthetic__d0__0000000001"
+    assert p.frame_row["n_points"] == 3000
+    counts = points_in_boxes(frames[1].points, frames[1].boxes).sum(axis=0)
+    assert p.gt_columns["n_points"].tolist() == counts.tolist()
