@@ -1,0 +1,357 @@
+#!/usr/bin/env python
+"""Ground benchmark: the local ground surface against a RANSAC plane and Patchwork++ (issue 4).
+
+Runs ``gadet.datasets.ground_benchmark.run_benchmark`` on the 9 real KITTI object frames of
+``../shared/data/kitti_object`` (full 360-degree sweeps) and on a small synthetic hilly world
+simulated into a temporary folder (2 drives x 5 frames, ``gadet.datasets.synthetic``), several
+timing runs each, then records medians, spread, the issue's targets and whether they are met in
+``bench/results/ground.json`` and ``ground.md``. It also records, to read the timings against:
+
+- a naive numpy/scipy surface (``np.maximum.at`` on float32, ``scipy.ndimage.minimum_filter``)
+  on the same frames, the issue's reference point (about 14 ms "here");
+- the minor page faults per surface call (the VM charges heavily for them);
+- the machine's load average before and after (the CPUs may be shared);
+- window and tolerance sweeps of the surface (metrics only), for the trade-off behind the
+  defaults in ``gadet.geometry.ground``;
+- per-class false positives and negatives on the synthetic world, to see where F1 is lost.
+
+Targets (issue 4, "Must show"): on the 9 KITTI frames, the surface <= 2 ms/frame median on one
+core, leak <= 0.5 %, flat recall >= 99 %; on the synthetic hilly world, the surface's F1 >=
+Patchwork++'s + 2 points and >= the RANSAC plane's + 15 points.
+
+Usage: ``.venv/bin/python bench/bench_ground.py [--runs 3] [--repeats 5] [--out PATH]``
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ[_var] = "1"
+
+import argparse  # noqa: E402
+import datetime  # noqa: E402
+import json  # noqa: E402
+import platform  # noqa: E402
+import resource  # noqa: E402
+import sys  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
+from collections import Counter  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+DATA = REPO.parent / "shared" / "data"
+KITTI_OBJECT = DATA / "kitti_object"
+SYNTHETIC = {"terrain": "hilly", "drives": 2, "frames": 5, "seed": 0}
+WINDOWS_M = (1.5, 1.9, 2.5, 3.0)
+TOLERANCES_M = (0.15, 0.25, 0.35)
+TALL_Z_BAND_M = (-6.0, 3.0)  # the hilly road drops below the default band's -3 m within 50 m
+
+
+def naive_segment(points: np.ndarray, *, window_m: float, tolerance_m: float) -> np.ndarray:
+    """The textbook surface: float max per cell, scipy min filter, labels (timing reference)."""
+    from scipy import ndimage
+
+    from gadet.geometry.grid import BevGrid
+    from gadet.geometry.ground import window_cells
+
+    g = BevGrid()
+    n_x, n_y = g.shape
+    r = window_cells(window_m, g.cell_size_m)
+    i = np.floor((points[:, 0] - g.x_min_m) / g.cell_size_m).astype(np.int64)
+    j = np.floor((points[:, 1] - g.y_min_m) / g.cell_size_m).astype(np.int64)
+    z = points[:, 2]
+    inside = (i >= 0) & (i < n_x) & (j >= 0) & (j < n_y) & (z >= g.z_min_m) & (z < g.z_max_m)
+    hmap = np.full((n_x, n_y), -np.inf, dtype=np.float32)
+    np.maximum.at(hmap, (i[inside], j[inside]), z[inside])
+    hmap[np.isneginf(hmap)] = np.inf
+    surface = ndimage.minimum_filter(hmap, size=2 * r + 1, mode="constant", cval=np.inf)
+    labels = np.zeros(len(points), dtype=bool)
+    labels[inside] = z[inside] <= surface[i[inside], j[inside]] + tolerance_m
+    return labels
+
+
+def _spread(values) -> dict:
+    v = np.asarray(values, dtype=float)
+    return {"median": float(np.median(v)), "min": float(v.min()), "max": float(v.max()),
+            "values": [float(x) for x in v]}
+
+
+def _timing_runs(frames, runs: int, repeats: int, source: str) -> tuple[dict, dict]:
+    """``runs`` whole benchmark runs; the first run's metrics, every run's medians."""
+    from gadet.datasets.ground_benchmark import run_benchmark
+
+    first, medians, cpu = None, {}, {}
+    for _ in range(runs):
+        result = run_benchmark(frames, repeats=repeats, source=source, total=len(frames))
+        d = result.to_dict()
+        if first is None:
+            first = d
+        for name, m in d["methods"].items():
+            if not m.get("skipped"):
+                medians.setdefault(name, []).append(m["ms_per_frame_median"])
+                cpu.setdefault(name, []).append(m["cpu_ms_per_frame_median"])
+    timing = {name: {**_spread(v), "cpu_ms": _spread(cpu[name])} for name, v in medians.items()}
+    return first, timing
+
+
+def _reference(fns: dict, frames, repeats: int) -> dict:
+    """Per function: median over frames of the median of ``repeats`` calls (wall and CPU ms),
+    the calls of the functions interleaved, and the minor page faults per call."""
+    for fn in fns.values():
+        fn(frames[0].points)
+    wall = {k: [] for k in fns}
+    cpu = {k: [] for k in fns}
+    faults = dict.fromkeys(fns, 0)
+    for f in frames:
+        w = {k: [] for k in fns}
+        c = {k: [] for k in fns}
+        for _ in range(repeats):
+            for k, fn in fns.items():
+                f0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+                c0, w0 = time.thread_time(), time.perf_counter()
+                fn(f.points)
+                w[k].append((time.perf_counter() - w0) * 1e3)
+                c[k].append((time.thread_time() - c0) * 1e3)
+                faults[k] += resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f0
+        for k in fns:
+            wall[k].append(float(np.median(w[k])))
+            cpu[k].append(float(np.median(c[k])))
+    calls = len(frames) * repeats
+    return {k: {"ms_per_frame_median": float(np.median(wall[k])),
+                "cpu_ms_per_frame_median": float(np.median(cpu[k])),
+                "minor_page_faults_per_call": faults[k] / calls} for k in fns}
+
+
+def _sweep(frames, source: str) -> dict:
+    from gadet.datasets.ground_benchmark import run_benchmark
+    from gadet.geometry.grid import BevGrid
+    from gadet.geometry.ground import DEFAULT_TOLERANCE_M, DEFAULT_WINDOW_M
+
+    out = {}
+    default_band = (BevGrid().z_min_m, BevGrid().z_max_m)
+    points = [(w, DEFAULT_TOLERANCE_M, default_band) for w in WINDOWS_M]
+    points += [(DEFAULT_WINDOW_M, t, default_band) for t in TOLERANCES_M
+               if t != DEFAULT_TOLERANCE_M]
+    points.append((DEFAULT_WINDOW_M, DEFAULT_TOLERANCE_M, TALL_Z_BAND_M))
+    for w, t, band in points:
+        grid = BevGrid(z_min_m=band[0], z_max_m=band[1])
+        r = run_benchmark(frames, methods=("ground_surface",), repeats=1, window_m=w,
+                          tolerance_m=t, grid=grid, source=source,
+                          progress=False).methods["ground_surface"]
+        out[f"window_{w}_tolerance_{t}_z_{band[0]}_{band[1]}"] = {
+            "window_m": w, "tolerance_m": t, "z_band_m": list(band),
+            "precision": r.precision, "recall": r.recall,
+            "f1": r.f1, "leak": r.leak, "flat_recall": r.flat_recall,
+            "flat_recall_camera_fov": r.flat_recall_camera_fov,
+        }
+    return out
+
+
+def _class_errors(frames) -> dict:
+    """Per SemanticKITTI class: false positives and false negatives of each method (in region)."""
+    from gadet.datasets.ground_benchmark import (
+        METHODS,
+        evaluation_region_mask,
+        make_method,
+        patchworkpp_available,
+    )
+    from gadet.datasets.semantickitti import is_ground_label, semantic_class
+
+    out = {}
+    for name in METHODS:
+        if name == "patchworkpp" and not patchworkpp_available()[0]:
+            continue
+        fn = make_method(name)
+        fp, fn_ = Counter(), Counter()
+        for f in frames:
+            pred = fn(f.points)
+            gt = is_ground_label(f.point_labels)
+            cls = semantic_class(f.point_labels)
+            region = evaluation_region_mask(f.points)
+            fp.update(cls[pred & ~gt & region].tolist())
+            fn_.update(cls[~pred & gt & region].tolist())
+        out[name] = {"false_positives_by_class": {str(k): v for k, v in sorted(fp.items())},
+                     "false_negatives_by_class": {str(k): v for k, v in sorted(fn_.items())}}
+    return out
+
+
+def _targets(kitti: dict, kitti_timing: dict, synthetic: dict) -> dict:
+    gs = kitti["methods"]["ground_surface"]
+    sgs = synthetic["methods"]["ground_surface"]
+    spw = synthetic["methods"].get("patchworkpp", {})
+    sra = synthetic["methods"]["ransac_plane"]
+    t = {
+        "kitti_ms_per_frame_median": {"value": kitti_timing["ground_surface"]["median"],
+                                      "target": "<= 2.0"},
+        "kitti_leak": {"value": gs["leak"], "target": "<= 0.005"},
+        "kitti_flat_recall": {"value": gs["flat_recall"], "target": ">= 0.99"},
+        "kitti_cpu_ms_per_frame_median (reference)": {
+            "value": kitti_timing["ground_surface"]["cpu_ms"]["median"], "target": "<= 2.0"},
+        "kitti_flat_recall_camera_fov (reference)": {
+            "value": gs["flat_recall_camera_fov"], "target": ">= 0.99"},
+        "synthetic_f1_minus_ransac_plane": {"value": sgs["f1"] - sra["f1"], "target": ">= 0.15"},
+    }
+    if not spw.get("skipped") and spw:
+        t["synthetic_f1_minus_patchworkpp"] = {"value": sgs["f1"] - spw["f1"], "target": ">= 0.02"}
+    # for reference: the same F1 gaps over the points inside the ROI's z band as well
+    t["synthetic_roi_z_band_f1_minus_ransac_plane (reference)"] = {
+        "value": sgs["roi_z_band"]["f1"] - sra["roi_z_band"]["f1"], "target": ">= 0.15"}
+    if not spw.get("skipped") and spw:
+        t["synthetic_roi_z_band_f1_minus_patchworkpp (reference)"] = {
+            "value": sgs["roi_z_band"]["f1"] - spw["roi_z_band"]["f1"], "target": ">= 0.02"}
+    for v in t.values():
+        op, bound = v["target"].split()
+        v["met"] = bool(v["value"] <= float(bound) if op == "<=" else v["value"] >= float(bound))
+    return t
+
+
+def _markdown(report: dict) -> str:
+    def pct(v):
+        return "-" if v is None else f"{100 * v:.2f} %"
+
+    lines = [f"# Ground benchmark ({report['date']})", "",
+             f"`{report['command']}`; machine: {report['machine']['cpu_count']} CPUs, "
+             f"pinned to CPU {report['machine']['pinned_cpu']}, load average "
+             f"{report['machine']['loadavg_before']} before / {report['machine']['loadavg_after']}"
+             " after.", ""]
+    for key, title in (("kitti_object", "9 KITTI object frames (full 360-degree sweeps)"),
+                       ("synthetic_hilly", "synthetic hilly world (2 drives x 5 frames)")):
+        sec = report[key]
+        lines += [f"## {title}", "",
+                  "| method | ms/frame, median of runs (min-max) | CPU ms/frame | precision "
+                  "| recall | F1 | F1 in ROI z band | leak | flat recall "
+                  "| flat recall (camera FOV) |",
+                  "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+        for name, m in sec["report"]["methods"].items():
+            if m.get("skipped"):
+                lines.append(f"| {name} | {m['note']} | | | | | | | | |")
+                continue
+            tm = sec["timing_runs"][name]
+            lines.append(
+                f"| {name} | {tm['median']:.2f} ({tm['min']:.2f}-{tm['max']:.2f}) | "
+                f"{tm['cpu_ms']['median']:.2f} | "
+                f"{pct(m['precision'])} | {pct(m['recall'])} | {pct(m['f1'])} | "
+                f"{pct(m['roi_z_band'].get('f1'))} | "
+                f"{pct(m['leak'])} | {pct(m['flat_recall'])} | "
+                f"{pct(m['flat_recall_camera_fov'])} |")
+        lines.append("")
+    ref = report["kitti_object"]["reference"]
+    nv, gs = ref["naive_numpy_scipy"], ref["ground_surface"]
+    lines += ["Naive numpy/scipy surface on the same frames, calls interleaved with the surface's: "
+              f"{nv['ms_per_frame_median']:.2f} ms/frame "
+              f"({nv['cpu_ms_per_frame_median']:.2f} CPU); "
+              f"surface {gs['ms_per_frame_median']:.2f} ms/frame "
+              f"({gs['cpu_ms_per_frame_median']:.2f} CPU), "
+              f"{gs['minor_page_faults_per_call']:.0f} minor page faults per call; labels agree "
+              f"on >= {100 * ref['naive_label_agreement_min']:.3f} % of the points.", "",
+              "## Targets", "", "| target | value | bound | met |",
+              "|---|---:|---:|---|"]
+    for name, v in report["targets"].items():
+        lines.append(f"| {name} | {v['value']:.4f} | {v['target']} | "
+                     f"{'yes' if v['met'] else 'NO'} |")
+    lines += ["", "## Surface sweeps on the KITTI frames (metrics only)", "",
+              "| window (m) | tolerance (m) | z band (m) | leak | flat recall "
+              "| flat recall (camera FOV) |",
+              "|---:|---:|---|---:|---:|---:|"]
+    for v in report["kitti_object"]["sweep"].values():
+        lines.append(f"| {v['window_m']} | {v['tolerance_m']} | {v['z_band_m']} | "
+                     f"{pct(v['leak'])} | "
+                     f"{pct(v['flat_recall'])} | {pct(v['flat_recall_camera_fov'])} |")
+    lines += ["", "## Surface sweeps on the synthetic frames", "",
+              "| window (m) | tolerance (m) | z band (m) | precision | recall | F1 |",
+              "|---:|---:|---|---:|---:|---:|"]
+    for v in report["synthetic_hilly"]["sweep"].values():
+        lines.append(f"| {v['window_m']} | {v['tolerance_m']} | {v['z_band_m']} | "
+                     f"{pct(v['precision'])} | "
+                     f"{pct(v['recall'])} | {pct(v['f1'])} |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--runs", type=int, default=3, help="whole benchmark runs per dataset")
+    parser.add_argument("--repeats", type=int, default=5, help="timed calls per frame and method")
+    parser.add_argument("--out", type=Path, default=REPO / "bench" / "results" / "ground.json")
+    args = parser.parse_args(argv)
+
+    from gadet.datasets.ground_benchmark import (
+        open_frames,
+        patchworkpp_available,
+        pin_one_core,
+    )
+    from gadet.datasets.synthetic.dataset import simulate_dataset
+    from gadet.geometry.ground import DEFAULT_TOLERANCE_M, DEFAULT_WINDOW_M, segment_ground
+
+    loadavg_before = [round(x, 2) for x in os.getloadavg()]
+    cpu = pin_one_core()
+    kitti_frames = [load() for load in open_frames("kitti-object", KITTI_OBJECT)]
+    kitti, kitti_timing = _timing_runs(kitti_frames, args.runs, args.repeats,
+                                       "kitti-object:../shared/data/kitti_object")
+    reference = _reference({
+        "naive_numpy_scipy": lambda p: naive_segment(p, window_m=DEFAULT_WINDOW_M,
+                                                     tolerance_m=DEFAULT_TOLERANCE_M),
+        "ground_surface": segment_ground,
+    }, kitti_frames, args.repeats)
+    # the naive version is the same method: its labels agree but for float32 cell rounding
+    agree = [float(np.mean(naive_segment(f.points, window_m=DEFAULT_WINDOW_M,
+                                         tolerance_m=DEFAULT_TOLERANCE_M)
+                           == segment_ground(f.points)[1])) for f in kitti_frames]
+    reference["naive_label_agreement_min"] = min(agree)
+    kitti_sweep = _sweep(kitti_frames, "kitti-object")
+
+    with tempfile.TemporaryDirectory(prefix="gadet_ground_bench_") as tmp:
+        simulate_dataset(tmp, drives=SYNTHETIC["drives"], frames=SYNTHETIC["frames"],
+                         terrain=SYNTHETIC["terrain"], seed=SYNTHETIC["seed"], layout="kitti-raw",
+                         progress=False)
+        syn_frames = [load() for load in open_frames("synthetic", tmp)]
+    synthetic, synthetic_timing = _timing_runs(syn_frames, args.runs, args.repeats,
+                                               "synthetic:hilly, 2 drives x 5 frames, seed 0")
+    synthetic_sweep = _sweep(syn_frames, "synthetic")
+    class_errors = _class_errors(syn_frames)
+
+    report = {
+        "name": "ground",
+        "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+        "command": "python bench/bench_ground.py " + " ".join(argv or sys.argv[1:]),
+        "machine": {
+            "processor": platform.processor(), "cpu_count": os.cpu_count(), "pinned_cpu": cpu,
+            "platform": platform.platform(), "python": platform.python_version(),
+            "numpy": np.__version__, "loadavg_before": loadavg_before,
+            "loadavg_after": [round(x, 2) for x in os.getloadavg()],
+            "threads": {v: os.environ.get(v) for v in
+                        ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")},
+            "torch_imported": "torch" in sys.modules,
+            "patchworkpp": patchworkpp_available()[1] or _patchwork_version(),
+        },
+        "runs": args.runs,
+        "repeats": args.repeats,
+        "kitti_object": {"report": kitti, "timing_runs": kitti_timing, "reference": reference,
+                         "sweep": kitti_sweep},
+        "synthetic_hilly": {"settings": SYNTHETIC, "report": synthetic,
+                            "timing_runs": synthetic_timing, "sweep": synthetic_sweep,
+                            "class_errors": class_errors},
+    }
+    report["targets"] = _targets(kitti, kitti_timing, synthetic)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(report, indent=2) + "\n")
+    md = _markdown(report)
+    args.out.with_suffix(".md").write_text(md)
+    print(md)
+    return report
+
+
+def _patchwork_version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return f"pypatchworkpp {version('pypatchworkpp')}"
+    except PackageNotFoundError:
+        return "pypatchworkpp (version unknown)"
+
+
+if __name__ == "__main__":
+    main()
