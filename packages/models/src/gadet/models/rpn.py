@@ -224,20 +224,35 @@ class RegionProposalNetwork(nn.Module):
         cell_size_m: float,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Logits (K,) and offsets (K, 6) of anchors (K, 6) on one frame's map (1, C, X', Y')."""
+        # an exported graph has an unbacked K (the unpruned anchors): one chunk, no Python loop
+        if torch.compiler.is_exporting():
+            return self._score_chunk(features, anchors_aa, origin_xy_m, cell_size_m)
         logits, deltas = [], []
         for start in range(0, max(anchors_aa.shape[0], 1), self.chunk_size):
             chunk = anchors_aa[start : start + self.chunk_size]
-            crops = ops.crop_bev(
-                features,
-                ops.axis_aligned_to_boxes(chunk),
-                origin_xy_m=origin_xy_m,
-                cell_size_m=cell_size_m,
-                size=self.crop_size,
+            chunk_logits, chunk_deltas = self._score_chunk(
+                features, chunk, origin_xy_m, cell_size_m
             )
-            h = self.trunk(crops)
-            logits.append(self.objectness(h)[:, 0])
-            deltas.append(self.offsets(h))
+            logits.append(chunk_logits)
+            deltas.append(chunk_deltas)
         return torch.cat(logits), torch.cat(deltas)
+
+    def _score_chunk(
+        self,
+        features: torch.Tensor,
+        anchors_aa: torch.Tensor,
+        origin_xy_m: tuple[float, float],
+        cell_size_m: float,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        crops = ops.crop_bev(
+            features,
+            ops.axis_aligned_to_boxes(anchors_aa),
+            origin_xy_m=origin_xy_m,
+            cell_size_m=cell_size_m,
+            size=self.crop_size,
+        )
+        h = self.trunk(crops)
+        return self.objectness(h)[:, 0], self.offsets(h)
 
     def select(
         self,
