@@ -296,7 +296,8 @@ def main(argv: list[str] | None = None) -> dict:
                                                      tolerance_m=DEFAULT_TOLERANCE_M),
         "ground_surface": segment_ground,
     }, kitti_frames, args.repeats)
-    # the naive version is the same method: its labels agree but for float32 cell rounding
+    # the naive version is the same method: labels differ only by cell rounding (float32 vs
+    # float64) and the 0.2 mm height quantum
     agree = [float(np.mean(naive_segment(f.points, window_m=DEFAULT_WINDOW_M,
                                          tolerance_m=DEFAULT_TOLERANCE_M)
                            == segment_ground(f.points)[1])) for f in kitti_frames]
