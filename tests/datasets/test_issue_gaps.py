@@ -20,7 +20,7 @@ from gadet.datasets.frame import Frame, ObjectMeta
 from gadet.datasets.kitti.convert import project_to_image
 from gadet.datasets.kitti.object import KittiObjectDataset, camera_fov_mask
 from gadet.datasets.shards import build_shards, load_manifest, verify_shards
-from gadet.datasets.shards.gt_database import points_in_boxes_banded
+from gadet.datasets.shards.gt_database import points_in_boxes_banded, points_in_each_box
 from gadet.datasets.shards.sources import InMemorySource
 from gadet.geometry.boxes import points_in_boxes
 
@@ -104,6 +104,10 @@ def test_banded_points_in_boxes_equals_the_dense_test(kitti_360):
     pts = np.vstack([pts, np.hstack([world, np.zeros((len(world), 1))]).astype(np.float32)])
     dense = points_in_boxes(pts, boxes)
     np.testing.assert_array_equal(points_in_boxes_banded(pts, boxes), dense)
+    per_box = points_in_each_box(pts, boxes)  # ascending indices, the dense columns' order
+    assert len(per_box) == 80
+    for j, idx in enumerate(per_box):
+        np.testing.assert_array_equal(idx, np.flatnonzero(dense[:, j]))
     assert dense.sum() > 1000
     assert points_in_boxes_banded(pts[:0], boxes).shape == (0, 80)
     assert points_in_boxes_banded(pts, boxes[:0]).shape == (len(pts), 0)

@@ -60,45 +60,61 @@ class GtRows:
     n_points_in_box: np.ndarray
 
 
-def points_in_boxes_banded(points: np.ndarray, boxes: np.ndarray) -> np.ndarray:
-    """The same (N, M) bool as ``gadet.geometry.boxes.points_in_boxes``, faster on large scenes.
+def points_in_each_box(points: np.ndarray, boxes: np.ndarray) -> list[np.ndarray]:
+    """The indices (ascending) of the points inside each box: ``gadet.geometry.boxes.
+    points_in_boxes`` membership, without its (N, M) matrix.
 
     Each box is tested only against the points of the x-band ``|x - x_box| <= r`` (``r``: half
     the BEV diagonal, plus a margin), found by binary search in the points sorted by x; outside
     that band no point can be inside. ``points_in_boxes`` is elementwise, so testing a subset
     gives the same answers for the points tested.
+
+    Returns
+    -------
+    list of M int64 arrays
     """
     p = np.asarray(points)
     b = np.asarray(boxes).reshape(-1, 7)
     n, m = len(p), len(b)
     if n == 0 or m == 0 or n * m < 50_000 or not np.isfinite(b).all():
         # small cases, and the original's checks and errors
-        return points_in_boxes(p, b)
-    out = np.zeros((n, m), dtype=bool)
+        inside = points_in_boxes(p, b)
+        return [np.flatnonzero(inside[:, j]) for j in range(m)]
     x = p[:, 0].astype(np.float64)
-    order = np.argsort(x, kind="stable")
+    order = np.argsort(x)  # any order: each band is sorted back below
     xs = x[order]
     bb = b.astype(np.float64)
     radius = 0.5 * np.hypot(bb[:, 3], bb[:, 4]) * (1 + 1e-6) + 1e-6
     lo = np.searchsorted(xs, bb[:, 0] - radius, side="left")
     hi = np.searchsorted(xs, bb[:, 0] + radius, side="right")
+    out = []
     for j in range(m):
-        if hi[j] > lo[j]:
-            idx = order[lo[j] : hi[j]]
-            out[idx, j] = points_in_boxes(p[idx], b[j : j + 1])[:, 0]
+        idx = np.sort(order[lo[j] : hi[j]])
+        out.append(idx[points_in_boxes(p[idx], b[j : j + 1])[:, 0]] if len(idx) else idx)
+    return out
+
+
+def points_in_boxes_banded(points: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+    """The (N, M) bool of ``gadet.geometry.boxes.points_in_boxes``, from
+    :func:`points_in_each_box`."""
+    p = np.asarray(points)
+    per_box = points_in_each_box(p, boxes)
+    out = np.zeros((len(p), len(per_box)), dtype=bool)
+    for j, idx in enumerate(per_box):
+        out[idx, j] = True
     return out
 
 
 def gt_rows(frame: Frame, *, split: str) -> GtRows:
     """GT database rows for one frame (one per object that is not DontCare)."""
     boxes = np.asarray(frame.boxes, np.float32).reshape(-1, 7)
-    inside = points_in_boxes_banded(frame.points, boxes)  # (N, M)
-    counts = inside.sum(axis=0).astype(np.int64)
+    inside = points_in_each_box(frame.points, boxes)  # M index arrays
+    counts = np.array([len(idx) for idx in inside], np.int64)
     keep = [i for i, n in enumerate(frame.names) if n not in IGNORED_CLASSES]
     key = frame_key(frame)
     blobs = []
     for i in keep:
-        pts = to_box_frame(frame.points[inside[:, i]], boxes[i].astype(np.float64))
+        pts = to_box_frame(frame.points[inside[i]], boxes[i].astype(np.float64))
         blobs.append(pts.astype("<f4").tobytes())
     kb = boxes[keep] if keep else np.zeros((0, 7), np.float32)
     columns = {
