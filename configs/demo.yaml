@@ -1,4 +1,6 @@
-# A small CPU demo: a 40 x 30 m region at 0.2 m, Car only, a tiny detector, a few hundred steps.
+# The CPU demo (pipelines/demo.py): an 80 x 32 m 360-degree region at 0.2 m, so that the paper's
+# hard bin (20 to 50 m) is there out to 40 m along the road; Car only, a tiny detector, 500 steps
+# (about 5 minutes on 2 idle cores). The shard paths are set by pipelines/demo.py.
 data:
   train_shards: runs/demo/shards/shards/train-*.tar
   val_shards: runs/demo/shards/shards/val-*.tar
@@ -6,8 +8,8 @@ data:
   classes: [Car]
   anchor_sizes:
     Car: [3.9, 1.6, 1.56]
-  x_range_m: [-20.0, 20.0]
-  y_range_m: [-15.0, 15.0]
+  x_range_m: [-40.0, 40.0]
+  y_range_m: [-16.0, 16.0]
   cell_size_m: 0.2
   ground: surface
   batch_size: 1
@@ -29,7 +31,7 @@ model:
 trainer:
   accelerator: cpu
   devices: 1
-  max_steps: 300
+  max_steps: 500
   log_every_n_steps: 10
   default_root_dir: runs/demo
   callbacks:

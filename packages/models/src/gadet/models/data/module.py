@@ -192,6 +192,10 @@ class ShardDataModule(L.LightningDataModule):
         return self._loader("train")
 
     def val_dataloader(self):
+        # No val_shards: an empty list, which Lightning takes as "skip validation" (a fit on
+        # training shards alone is legitimate; test and predict without shards stay errors).
+        if self.val_shards is None:
+            return []
         return self._loader("val")
 
     def test_dataloader(self):

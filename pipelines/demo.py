@@ -1,0 +1,324 @@
+#!/usr/bin/env python
+"""The main job, end to end on CPU: simulate -> shards -> train -> predict -> evaluate -> report.
+
+Usage::
+
+    make demo          # = .venv/bin/python pipelines/demo.py --out runs/demo
+    .venv/bin/python pipelines/demo.py --out runs/demo [--steps 900] [--seed 0]
+    .venv/bin/python pipelines/demo.py --kitti-root ~/data/kitti --out runs/kitti_demo
+
+On its embedded default (the synthetic world) it:
+
+1. simulates a small hilly 360° world, training drives from one seed and held-out drives from
+   another (``pipelines/simulate.py``, KITTI raw layout);
+2. builds webdataset shards, the parquet index and the GT database for both, and MCAP files for
+   the held-out drives (``pipelines/build_shards.py``);
+3. trains the ground-surface detector for a CPU budget (``pipelines/train.py fit`` with
+   ``configs/demo.yaml``);
+4. predicts on the held-out drives (``train.py predict``: KITTI label_2 + lidar-frame boxes);
+5. evaluates with the paper's 360° protocol (distance and point-density bins, IoU 0.7 / 0.5);
+6. runs the ground benchmark (``pipelines/bench_ground.py``) on the held-out drives;
+7. writes ``<out>/report.md`` with the AP tables, the ground table, the time per stage and the
+   MCAP paths, PNGs under ``<out>/pictures/`` and the checkpoint ``<out>/model.ckpt``.
+
+``--kitti-root DIR`` runs the same chain on a real download instead: a KITTI object folder
+(``DIR/training/velodyne``; frames split 80/20 by id, or by ``DIR/ImageSets/{train,val}.txt``
+when present) or a KITTI raw folder (``DIR/<date>/<date>_drive_<n>_sync``; the last drive is
+held out). Everything else is the same code.
+
+The demo is sized to finish within about 10 minutes on 2 cores; ``--steps`` trades time for AP.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import numpy as np  # noqa: E402
+
+import chain  # noqa: E402
+
+DEMO_CONFIG = chain.REPO / "configs" / "demo.yaml"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--out", type=Path, default=chain.REPO / "runs" / "demo")
+    p.add_argument("--kitti-root", type=Path, default=None,
+                   help="a KITTI object or raw folder instead of the synthetic world")
+    p.add_argument("--config", type=Path, default=DEMO_CONFIG)
+    p.add_argument("--steps", type=int, default=None, help="training steps (default: config)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--train-drives", type=int, default=4)
+    p.add_argument("--train-frames", type=int, default=12)
+    p.add_argument("--heldout-drives", type=int, default=2)
+    p.add_argument("--heldout-frames", type=int, default=6)
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--ground", choices=("surface", "plane"), default="surface")
+    return p
+
+
+# -- data ------------------------------------------------------------------------------------------
+
+
+def synthetic_data(args, times: chain.StageTimes) -> tuple[Path, Path, Path, str]:
+    """Simulate and shard the synthetic world; returns (train set, held-out set, world, source)."""
+    world = args.out / "world"
+    for name, drives, frames, seed in (
+        ("train", args.train_drives, args.train_frames, args.seed),
+        ("heldout", args.heldout_drives, args.heldout_frames, args.seed + 1000),
+    ):
+        if not (world / name).is_dir():
+            times.add("simulate", chain.run(chain.simulate_cmd(
+                world / name, drives=drives, frames=frames, seed=seed, workers=args.workers)))
+    train, heldout = args.out / "shards" / "train", args.out / "shards" / "heldout"
+    times.add("build shards", chain.run(chain.build_cmd(
+        "synthetic", world / "train", train, workers=args.workers)))
+    times.add("build shards", chain.run(chain.build_cmd(
+        "synthetic", world / "heldout", heldout, mcap=True, workers=args.workers)))
+    return train, heldout, world / "heldout", "synthetic"
+
+
+def kitti_data(args, times: chain.StageTimes) -> tuple[Path, Path, Path, str]:
+    """Shard a real KITTI object or raw download into a train and a held-out set."""
+    root = args.kitti_root.expanduser().resolve()
+    train, heldout = args.out / "shards" / "train", args.out / "shards" / "heldout"
+    if (root / "training" / "velodyne").is_dir():
+        sets = root / "ImageSets"
+        if (sets / "train.txt").is_file() and (sets / "val.txt").is_file():
+            split_train, split_val = ["--split", "train"], ["--split", "val"]
+        else:
+            ids = sorted(p.stem for p in (root / "training" / "velodyne").glob("*.bin"))
+            cut = max(1, int(round(0.8 * len(ids))))
+            if cut >= len(ids):
+                raise SystemExit(f"demo.py: {root}/training/velodyne: need at least 2 frames")
+            args.out.mkdir(parents=True, exist_ok=True)
+            (args.out / "train_ids.txt").write_text("\n".join(ids[:cut]) + "\n")
+            (args.out / "heldout_ids.txt").write_text("\n".join(ids[cut:]) + "\n")
+            split_train = ["--split-file", str(args.out / "train_ids.txt")]
+            split_val = ["--split-file", str(args.out / "heldout_ids.txt")]
+        times.add("build shards", chain.run(chain.build_cmd(
+            "kitti-object", root, train, workers=args.workers, extra=split_train)))
+        times.add("build shards", chain.run(chain.build_cmd(
+            "kitti-object", root, heldout, mcap=True, workers=args.workers, extra=split_val)))
+        return train, heldout, root, "kitti-object"
+    drives = sorted(root.glob("*/*_drive_*_sync"))
+    if len(drives) < 2:
+        raise SystemExit(f"demo.py: {root}: neither a KITTI object folder (training/velodyne) nor "
+                         "a KITTI raw folder with at least 2 <date>/<date>_drive_<n>_sync drives")
+    # one folder per set, of links to the drives, keeps build_shards' "every drive under --root"
+    for name, chosen in (("train", drives[:-1]), ("heldout", drives[-1:])):
+        link_root = args.out / "raw_links" / name
+        for d in chosen:
+            (link_root / d.parent.name).mkdir(parents=True, exist_ok=True)
+            target = link_root / d.parent.name / d.name
+            if not target.exists():
+                target.symlink_to(d, target_is_directory=True)
+            for calib in d.parent.glob("calib_*.txt"):
+                if not (link_root / d.parent.name / calib.name).exists():
+                    (link_root / d.parent.name / calib.name).symlink_to(calib)
+        times.add("build shards", chain.run(chain.build_cmd(
+            "kitti-raw", link_root, train if name == "train" else heldout,
+            mcap=name == "heldout", workers=args.workers)))
+    return train, heldout, args.out / "raw_links" / "heldout", "kitti-raw"
+
+
+# -- train, predict, evaluate ----------------------------------------------------------------------
+
+
+def train_and_predict(args, cfg: dict, train: Path, heldout: Path, times: chain.StageTimes,
+                      calib_dir: Path | None) -> Path:
+    run_dir = args.out / "train"
+    common = ["--config", args.config, f"--data.ground={args.ground}",
+              f"--data.train_shards={chain.shard_glob(train)}", "--data.val_shards=null",
+              f"--data.predict_shards={chain.shard_glob(heldout)}",
+              f"--data.gt_database={train / 'gt_database.parquet'}",
+              f"--trainer.default_root_dir={run_dir}", f"--seed_everything={args.seed}"]
+    steps = [] if args.steps is None else [f"--trainer.max_steps={args.steps}"]
+    times.add("train", chain.run(chain.python("train.py", "fit", *common, *steps)))
+    ckpt = chain.last_checkpoint(run_dir)
+    shutil.copyfile(ckpt, args.out / "model.ckpt")
+    pred = args.out / "predictions"
+    if pred.exists():
+        shutil.rmtree(pred)
+    extra = [] if calib_dir is None else [f"--prediction_writer.calib_dir={calib_dir}"]
+    times.add("predict", chain.run(chain.python(
+        "train.py", "predict", *common, f"--ckpt_path={ckpt}",
+        f"--prediction_writer.output_dir={pred}", *extra)))
+    return pred
+
+
+def ground_benchmark(args, world: Path, source: str, times: chain.StageTimes) -> dict | None:
+    """The ground benchmark on the held-out data (None where its pipeline is not there)."""
+    script = chain.PIPELINES / "bench_ground.py"
+    if not script.is_file():
+        return None
+    flag = {"synthetic": "--synthetic", "kitti-object": "--kitti-object"}.get(source)
+    if flag is None:
+        return None
+    out = args.out / "ground" / "report.json"
+    times.add("ground benchmark", chain.run(chain.python(
+        "bench_ground.py", flag, world, "--out", out)))
+    import json
+
+    return json.loads(out.read_text())
+
+
+# -- pictures --------------------------------------------------------------------------------------
+
+
+def pictures(args, cfg: dict, frames: list, pred_frames: list, times: chain.StageTimes,
+             ) -> list[Path]:
+    """Anchors before/after pruning and detections against the GT on held-out frames."""
+    t0 = time.perf_counter()
+    from gadet.datasets.plots import plot_anchors, plot_detections
+    from gadet.geometry.anchors import generate_anchors
+    from gadet.models.data.encoder import FrameEncoder
+    from gadet.models.data.module import ShardDataModule
+
+    data = cfg["data"]
+    dm = ShardDataModule(
+        classes=data["classes"], anchor_sizes=data["anchor_sizes"], x_range_m=data["x_range_m"],
+        y_range_m=data["y_range_m"], cell_size_m=data["cell_size_m"], ground=args.ground,
+        augment=False, num_workers=0,
+    )
+    enc: FrameEncoder = dm.encoder
+    grid = enc.grid
+    extent = ((grid.x_min_m, grid.x_max_m), (grid.y_min_m, grid.y_max_m))
+    out = args.out / "pictures"
+    written = []
+    frame = frames[0]
+    pts = enc.crop_points(frame.points)
+    ground = enc.ground_model(pts)
+    anchors = generate_anchors(pts, grid, ground, enc.anchor_sizes,
+                               stride_m=enc.anchor_stride_m, min_points=enc.min_points)
+    written.append(plot_anchors(pts, anchors.boxes, anchors.keep, out / "anchors_pruning.png",
+                                extent=extent, title=f"ground-aware anchors, {frame.drive} "
+                                f"frame {frame.frame_id}"))
+    wanted = {c.lower() for c in data["classes"]}
+    for k, f in enumerate(pred_frames[: min(2, len(pred_frames))]):
+        gt = np.array([n.lower() in wanted for n in f.gt_names], bool)
+        written.append(plot_detections(
+            f.points, f.gt_boxes[gt], f.pred_boxes, f.pred_scores,
+            out / f"detections_{k}.png", extent=extent,
+            title=f"held-out {f.key}: detections (red) vs ground truth (green)"))
+    times.add("pictures", time.perf_counter() - t0)
+    return written
+
+
+# -- report ----------------------------------------------------------------------------------------
+
+
+def ground_table(report: dict | None) -> str:
+    if report is None:
+        return "_The ground benchmark did not run (no pipelines/bench_ground.py here)._"
+    keys = ["ms_per_frame_median", "precision", "recall", "f1", "leak", "flat_recall"]
+    rows = ["| method | " + " | ".join(keys) + " |", "|---|" + "---:|" * len(keys)]
+    for name, m in report.get("methods", {}).items():
+        cells = []
+        for k in keys:
+            v = m.get(k) if isinstance(m, dict) else None
+            cells.append("–" if v is None else (f"{v:.2f}" if k.startswith("ms") else
+                                                 f"{100 * v:.2f} %"))
+        note = m.get("note") if isinstance(m, dict) else None
+        rows.append(f"| {name}{' (' + note + ')' if note else ''} | " + " | ".join(cells) + " |")
+    return f"{report.get('frames', '?')} frames.\n\n" + "\n".join(rows)
+
+
+def write_report(args, cfg, metrics, ground, times, pictures_written, heldout: Path,
+                 source: str) -> Path:
+    mcaps = sorted((heldout / "mcap").glob("*.mcap")) if (heldout / "mcap").is_dir() else []
+    rel = [p.relative_to(args.out) for p in pictures_written]
+    lines = [
+        "# gadet demo report",
+        "",
+        f"Source: **{source}**"
+        + (f" (`{args.kitti_root}`)" if args.kitti_root else
+           f"; {args.train_drives} training drives x {args.train_frames} frames (seed {args.seed}),"
+           f" {args.heldout_drives} held-out drives x {args.heldout_frames} frames "
+           f"(seed {args.seed + 1000}), hilly terrain."),
+        f"Detector: ground = **{args.ground}**, region x {cfg['data']['x_range_m']} m, "
+        f"y {cfg['data']['y_range_m']} m at {cfg['data']['cell_size_m']} m, classes "
+        f"{cfg['data']['classes']}; checkpoint `model.ckpt`.",
+        "",
+        "## Detection (360° protocol, held-out drives)",
+        "",
+        "GT outside the BEV region or without a single lidar point is not counted "
+        "(see pipelines/chain.py).",
+        "",
+        metrics.to_markdown().replace("# 360° evaluation", "### 360° evaluation"),
+        "",
+        "## Ground segmentation benchmark (held-out drives)",
+        "",
+        ground_table(ground),
+        "",
+        "## Time per stage",
+        "",
+        times.to_markdown(),
+        "",
+        "## Files",
+        "",
+        *[f"- MCAP (open in Foxglove): `{p}`" for p in mcaps],
+        f"- metrics: `{(args.out / 'eval' / 'metrics.json').relative_to(args.out)}`, PR curves "
+        "under `eval/plots/`",
+        "",
+        *[f"![{p.stem}]({p})" for p in rel],
+        "",
+    ]
+    path = args.out / "report.md"
+    path.write_text("\n".join(lines))
+    return path
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    args.out = args.out.resolve()
+    args.out.mkdir(parents=True, exist_ok=True)
+    cfg = chain.load_yaml(args.config)
+    classes = cfg["data"]["classes"]
+    times = chain.StageTimes()
+    if args.kitti_root is None:
+        train, heldout, world, source = synthetic_data(args, times)
+        calib_dir = None
+    else:
+        train, heldout, world, source = kitti_data(args, times)
+        calib_dir = world / "training" / "calib" if source == "kitti-object" else None
+    pred = train_and_predict(args, cfg, train, heldout, times, calib_dir)
+
+    t0 = time.perf_counter()
+    from gadet.datasets.evaluation import plot_pr_curves
+
+    eval_frames = chain.load_eval_frames(heldout, pred, classes, cfg["data"]["x_range_m"],
+                                         cfg["data"]["y_range_m"])
+    metrics = chain.evaluate_frames(eval_frames, classes)
+    chain.write_json(args.out / "eval" / "metrics.json", metrics.to_dict())
+    (args.out / "eval" / "metrics.md").write_text(metrics.to_markdown())
+    plot_pr_curves(metrics, args.out / "eval" / "plots")
+    times.add("evaluate", time.perf_counter() - t0)
+
+    ground = ground_benchmark(args, world, source, times)
+    frames = chain.read_shard_frames(heldout)
+    written = pictures(args, cfg, frames, eval_frames, times)
+    for png in (f"pr_{classes[0]}_bev_iou0.5_distance_easy.png",
+                f"pr_{classes[0]}_bev_iou0.5_distance_hard.png"):
+        if (args.out / "eval" / "plots" / png).is_file():
+            written.append(args.out / "eval" / "plots" / png)
+    ground_png = args.out / "ground"
+    written += sorted(ground_png.glob("*.png")) if ground_png.is_dir() else []
+    report = write_report(args, cfg, metrics, ground, times, written, heldout, source)
+    head = chain.headline(metrics, classes[0])
+    chain.write_json(args.out / "summary.json", {"headline_R40": head, "seconds": times.seconds})
+    print(f"\n{classes[0]} AP (R40): " + ", ".join(
+        f"{k} {v:.1f}" for k, v in head.items() if k.startswith(("bev@0.5", "3d@0.7"))
+        and not np.isnan(v)))
+    print(f"demo done in {times.total():.0f} s: {report}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
