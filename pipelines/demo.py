@@ -131,10 +131,16 @@ def kitti_data(args, times: chain.StageTimes) -> tuple[Path, Path, Path, str]:
 # -- train, predict, evaluate ----------------------------------------------------------------------
 
 
+#: KITTI object labels cover only the camera's view: its demo region is the front, at the same
+#: cell count as the synthetic demo's 80 x 32 m.
+KITTI_OBJECT_REGION = ["--data.x_range_m=[0.0, 48.0]", "--data.y_range_m=[-24.0, 24.0]"]
+
+
 def train_and_predict(args, cfg: dict, train: Path, heldout: Path, times: chain.StageTimes,
-                      calib_dir: Path | None) -> Path:
+                      calib_dir: Path | None, source: str) -> Path:
     run_dir = args.out / "train"
-    common = ["--config", args.config, f"--data.ground={args.ground}",
+    region = KITTI_OBJECT_REGION if source == "kitti-object" else []
+    common = ["--config", args.config, *region, f"--data.ground={args.ground}",
               f"--data.train_shards={chain.shard_glob(train)}", "--data.val_shards=null",
               f"--data.predict_shards={chain.shard_glob(heldout)}",
               f"--data.gt_database={train / 'gt_database.parquet'}",
@@ -153,6 +159,29 @@ def train_and_predict(args, cfg: dict, train: Path, heldout: Path, times: chain.
     return pred
 
 
+def kitti_protocol(args, root: Path, pred: Path, eval_frames: list, classes) -> float:
+    """KITTI object frames also get the official protocol, through pipelines/evaluate.py.
+
+    Its ``--gt`` is a folder of links to the held-out frames' label files only, since a GT frame
+    without a prediction file counts as one with no detections.
+    """
+    gt = args.out / "eval_kitti" / "gt_label_2"
+    gt.mkdir(parents=True, exist_ok=True)
+    for f in eval_frames:
+        frame_id = f.key.rsplit("/", 1)[-1]
+        link = gt / f"{frame_id}.txt"
+        if not link.exists():
+            link.symlink_to(root / "training" / "label_2" / f"{frame_id}.txt")
+    return chain.run(chain.python(
+        "evaluate.py", "--gt", gt, "--pred", pred / "kitti-object" / "label_2",
+        "--protocol", "kitti", "--classes", ",".join(classes),
+        "--out", args.out / "eval_kitti"))
+
+
+#: The ground benchmark's frame cap: enough for stable medians, and minutes even on a full download.
+GROUND_FRAMES = 50
+
+
 def ground_benchmark(args, world: Path, source: str, times: chain.StageTimes) -> dict | None:
     """The ground benchmark on the held-out data (None where its pipeline is not there)."""
     script = chain.PIPELINES / "bench_ground.py"
@@ -163,7 +192,7 @@ def ground_benchmark(args, world: Path, source: str, times: chain.StageTimes) ->
         return None
     out = args.out / "ground" / "report.json"
     times.add("ground benchmark", chain.run(chain.python(
-        "bench_ground.py", flag, world, "--out", out)))
+        "bench_ground.py", flag, world, "--out", out, "--frames", GROUND_FRAMES)))
     import json
 
     return json.loads(out.read_text())
@@ -230,6 +259,20 @@ def ground_table(report: dict | None) -> str:
     return f"{report.get('frames', '?')} frames.\n\n" + "\n".join(rows)
 
 
+def demote(markdown: str) -> str:
+    """Push an evaluator's headings two levels down, to nest them in the report."""
+    return "\n".join("##" + line if line.startswith("#") else line
+                     for line in markdown.splitlines())
+
+
+def kitti_section(args) -> list[str]:
+    md = args.out / "eval_kitti" / "metrics.md"
+    if not md.is_file():
+        return []
+    return ["## Detection (official KITTI object protocol, held-out frames)", "",
+            demote(md.read_text()), ""]
+
+
 def write_report(args, cfg, metrics, ground, times, pictures_written, heldout: Path,
                  source: str) -> Path:
     mcaps = sorted((heldout / "mcap").glob("*.mcap")) if (heldout / "mcap").is_dir() else []
@@ -251,8 +294,9 @@ def write_report(args, cfg, metrics, ground, times, pictures_written, heldout: P
         "GT outside the BEV region or without a single lidar point is not counted "
         "(see pipelines/chain.py).",
         "",
-        metrics.to_markdown().replace("# 360° evaluation", "### 360° evaluation"),
+        demote(metrics.to_markdown()),
         "",
+        *kitti_section(args),
         "## Ground segmentation benchmark (held-out drives)",
         "",
         ground_table(ground),
@@ -288,7 +332,9 @@ def main(argv: list[str] | None = None) -> int:
     else:
         train, heldout, world, source = kitti_data(args, times)
         calib_dir = world / "training" / "calib" if source == "kitti-object" else None
-    pred = train_and_predict(args, cfg, train, heldout, times, calib_dir)
+    pred = train_and_predict(args, cfg, train, heldout, times, calib_dir, source)
+    if source == "kitti-object":
+        cfg["data"]["x_range_m"], cfg["data"]["y_range_m"] = [0.0, 48.0], [-24.0, 24.0]
 
     t0 = time.perf_counter()
     from gadet.datasets.evaluation import plot_pr_curves
@@ -300,6 +346,8 @@ def main(argv: list[str] | None = None) -> int:
     (args.out / "eval" / "metrics.md").write_text(metrics.to_markdown())
     plot_pr_curves(metrics, args.out / "eval" / "plots")
     times.add("evaluate", time.perf_counter() - t0)
+    if source == "kitti-object":
+        times.add("evaluate", kitti_protocol(args, world, pred, eval_frames, classes))
 
     ground = ground_benchmark(args, world, source, times)
     frames = chain.read_shard_frames(heldout)
