@@ -185,10 +185,11 @@ def camera_fov_mask(
     p = np.asarray(points)
     if p.ndim != 2 or p.shape[1] < 3:
         raise ValueError(f"points: expected an (N, >=3) array, got shape {p.shape}")
-    # A cheap float32 pass keeps the candidates (a sixth of a 360-degree sweep), with a margin
-    # of a pixel plus one unit, far above float32 rounding (< 0.05 units out to 150 m); the exact
-    # float64 projection of project_to_image then decides on those alone, so the mask is the same,
-    # bit for bit, as projecting every point (tests/datasets/test_issue_gaps.py).
+    # A float32 pass first. Its rounding error, for points near the image (lateral and vertical
+    # offsets below the depth), stays under 4e-4 * (1 + depth) units of u * depth and v * depth;
+    # with a tolerance 50 times that, it proves most points in or out. The exact float64
+    # projection of project_to_image decides the rest (near an edge, or barely in front), so the
+    # mask is the same, bit for bit, as projecting every point (tests/datasets/test_issue_gaps.py).
     m = np.asarray(calib.P2_from_lidar, np.float64).astype(np.float32)
     coef = np.zeros((p.shape[1], 3), np.float32)  # (C, 3): zero for intensity and beyond
     coef[:3] = m[[2, 0, 1], :3].T
@@ -201,19 +202,24 @@ def camera_fov_mask(
     depth, u_num, v_num = q
     abs_depth = np.abs(depth)
     with np.errstate(invalid="ignore"):
-        candidate = depth > -0.01
-        candidate &= u_num >= -abs_depth - 1
-        candidate &= u_num <= (width + 1) * abs_depth + 1
-        candidate &= v_num >= -abs_depth - 1
-        candidate &= v_num <= (height + 1) * abs_depth + 1
-    idx = np.flatnonzero(candidate)
+        maybe = depth > -0.01  # a pixel plus one unit around the image: a superset
+        maybe &= u_num >= -abs_depth - 1
+        maybe &= u_num <= (width + 1) * abs_depth + 1
+        maybe &= v_num >= -abs_depth - 1
+        maybe &= v_num <= (height + 1) * abs_depth + 1
+        tol = 0.02 * (1 + abs_depth)
+        sure = depth > 0.05  # inside by more than the tolerance: a subset
+        sure &= u_num >= tol
+        sure &= u_num <= width * depth - tol
+        sure &= v_num >= tol
+        sure &= v_num <= height * depth - tol
+    idx = np.flatnonzero(maybe & ~sure)
     uv, depth_c = project_to_image(p[idx], calib)
     u, v = uv[:, 0], uv[:, 1]
     with np.errstate(invalid="ignore"):
         keep = (depth_c > 0) & (u >= 0) & (u < width) & (v >= 0) & (v < height)
-    mask = np.zeros(len(p), dtype=bool)
-    mask[idx[keep]] = True
-    return mask
+    sure[idx[keep]] = True
+    return sure
 
 
 def crop_to_camera_fov(
