@@ -130,3 +130,23 @@ def test_crop_outside_the_map_is_zero_and_empty_works():
     assert torch.all(ops.crop_bev(fmap, far, origin_xy_m=(0, 0), cell_size_m=1.0) == 0)
     empty = ops.crop_bev(fmap, torch.zeros(0, 7), origin_xy_m=(0, 0), cell_size_m=1.0)
     assert empty.shape == (0, 3 * 7 * 7)
+
+
+def test_axis_aligned_crop_equals_the_general_crop_bit_for_bit():
+    gen = torch.Generator().manual_seed(0)
+    fmap = torch.randn(1, 5, 30, 20, generator=gen).contiguous(memory_format=torch.channels_last)
+    k = 257
+    boxes_aa = torch.cat(
+        [
+            torch.rand(k, 2, generator=gen) * torch.tensor([16.0, 11.0]) - torch.tensor([3.0, 2.0]),
+            torch.zeros(k, 1),
+            torch.rand(k, 3, generator=gen) * 4 + 0.3,
+        ],
+        dim=1,
+    )  # some boxes reach past the map's edges
+    geometry = {"origin_xy_m": (-1.0, 0.5), "cell_size_m": 0.4, "size": 7}
+    fast = ops.crop_bev_axis_aligned(fmap, boxes_aa, **geometry)
+    general = ops.crop_bev(fmap, ops.axis_aligned_to_boxes(boxes_aa), **geometry)
+    assert fast.shape == (k, 5 * 49)
+    assert torch.equal(fast, general)
+    assert ops.crop_bev_axis_aligned(fmap, boxes_aa[:0], **geometry).shape == (0, 5 * 49)

@@ -75,6 +75,7 @@ __all__ = [
 #: Ground height where the frame has no ground at all (as the data pipeline's fallback).
 FALLBACK_GROUND_Z_M = -DEFAULT_SENSOR_HEIGHT_M
 _BIG = 1 << 30
+_FAR_CELLS = 1 << 14  # farther than any grid's extent; its square fits int32 twice
 _N_CODES = 30000  # as in gadet.geometry.ground
 
 
@@ -270,20 +271,20 @@ class DetectorGraph(nn.Module):
         ic = self.centre_rows
         lo, hi = below[ic], above[ic]  # (rows, Y)
         near_row = torch.where((ic[:, None] - lo) <= (hi - ic[:, None]), lo, hi)
-        dx = (near_row - ic[:, None]).abs().to(torch.float64)
-        dx = torch.where((near_row >= 0) & (near_row < n_x), dx, torch.full_like(dx, math.inf))
+        # squared row distances as int32; a column without a valid cell gets _FAR
+        dx = (near_row - ic[:, None]).abs().clamp(max=_FAR_CELLS).to(torch.int32)
         # 2. the best of the 2R + 1 columns around each centre column: (rows, cols, 2R + 1)
         r = self.fill_reach
         offsets = torch.arange(-r, r + 1, device=surface.device)
         cand = self.centre_cols[:, None] + offsets[None, :]  # (cols, 2R + 1)
-        in_grid = (cand >= 0) & (cand < n_y)
         cand_c = cand.clamp(0, n_y - 1)
-        cost = dx[:, cand_c] ** 2 + (offsets.to(torch.float64) ** 2)[None, None, :]
-        cost = torch.where(in_grid[None], cost, torch.full_like(cost, math.inf))
+        # off-grid columns get _FAR too
+        off = torch.where((cand >= 0) & (cand < n_y), offsets[None, :].abs(), _FAR_CELLS)
+        cost = (dx * dx)[:, cand_c] + (off * off).to(torch.int32)[None]
         best = torch.argmin(cost, dim=2, keepdim=True)  # the first (lowest column) minimum
         best_col = torch.gather(cand_c.expand(ic.shape[0], -1, -1), 2, best)[..., 0]
         best_row = torch.gather(near_row, 1, best_col)
-        found = torch.isfinite(torch.gather(cost, 2, best)[..., 0])
+        found = torch.gather(cost, 2, best)[..., 0] < _FAR_CELLS * _FAR_CELLS
         height = surface[best_row.clamp(0, n_x - 1), best_col]
         return torch.where(found, height, torch.full_like(height, FALLBACK_GROUND_Z_M))
 
@@ -331,57 +332,122 @@ class DetectorGraph(nn.Module):
 
     # -- 2, 3. BEV input and anchors -----------------------------------------------------------
 
-    def encode(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """BEV input (C, X, Y), anchors (A, 7) and their keep mask (A,) of one frame."""
-        n_x, n_y = self.grid.shape
-        n_cells = n_x * n_y
+    def ground_heights(
+        self, points: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Stage "ground": the ground model's height under each point and at the anchor centres.
+
+        Returns
+        -------
+        lin : LongTensor of shape (N,)
+            Each point's flat cell index, ``X * Y`` outside the region or band.
+        inside : BoolTensor of shape (N,)
+        h_point : Tensor of shape (N,)
+            Ground height under each point (garbage outside).
+        h_centre : Tensor of shape (rows, cols)
+            Ground height at the distinct anchor centre cells.
+        """
         lin, inside = self._cells(points)
-        p = points[:, :3].to(torch.float32)
         if self.ground == "surface":
             surface = estimate_ground_surface_torch(points, self.grid, window_m=self.window_m)
             # a point inside the region lies in a valid cell of the surface
             h_point = torch.cat([surface.reshape(-1), surface.new_zeros(1)])[lin]
-            h_centre = self._surface_at_centres(surface)  # (rows, cols)
-        else:
-            abcd = self._plane(points, inside)
-            a, b, c, d = abcd[0], abcd[1], abcd[2], abcd[3]
-            h_point = (-(a * p[:, 0].double() + b * p[:, 1].double() + d) / c).float()
-            h_centre = (-(a * self.centre_x_m[:, None] + b * self.centre_y_m[None, :] + d) / c)
-            h_centre = h_centre.float()
+            return lin, inside, h_point, self._surface_at_centres(surface)
+        abcd = self._plane(points, inside)
+        a, b, c, d = abcd[0], abcd[1], abcd[2], abcd[3]
+        p = points[:, :2].to(torch.float32).double()
+        h_point = (-(a * p[:, 0] + b * p[:, 1] + d) / c).float()
+        h_centre = (-(a * self.centre_x_m[:, None] + b * self.centre_y_m[None, :] + d) / c)
+        return lin, inside, h_point, h_centre.float()
+
+    def bev_input(
+        self, points: torch.Tensor, lin: torch.Tensor, inside: torch.Tensor, h_point: torch.Tensor
+    ) -> torch.Tensor:
+        """Stage "BEV": height slices above the ground and density, (C, X, Y)."""
+        n_x, n_y = self.grid.shape
+        n_cells = n_x * n_y
+        dev = points.device
+        z = points[:, 2].to(torch.float32)
         # height slices: (slice k, cell) maxima of the position within the slice
-        rel = (p[:, 2] - h_point - torch.tensor(np.float32(self.slice_min_m))) / torch.tensor(
+        rel = (z - h_point - torch.tensor(np.float32(self.slice_min_m))) / torch.tensor(
             np.float32(self.slice_thickness_m)
         )
         in_range = inside & (rel >= 0) & (rel < self.n_slices)
         k = torch.floor(rel).clamp(0, self.n_slices - 1)
         spare = self.n_slices * n_cells
         slot = torch.where(in_range, k.long() * n_cells + lin, torch.full_like(lin, spare))
-        dev = points.device
         heights = torch.zeros(spare + 1, dtype=torch.float32, device=dev)
         heights = heights.scatter_reduce(0, slot, torch.where(in_range, rel - k, 0.0), "amax")
         counts = torch.zeros(n_cells + 1, dtype=torch.float32, device=dev).scatter_add(
             0, torch.where(in_range, lin, torch.full_like(lin, n_cells)), torch.ones_like(rel)
         )
         density = torch.clamp(torch.log1p(counts[:n_cells]) / math.log(16.0), max=1.0)
-        bev = torch.cat([heights[:spare].view(self.n_slices, n_x, n_y), density.view(1, n_x, n_y)])
-        # anchors: z from the ground at the centre cell, pruning by an integral image
+        return torch.cat(
+            [heights[:spare].view(self.n_slices, n_x, n_y), density.view(1, n_x, n_y)]
+        )
+
+    def anchors(
+        self, lin: torch.Tensor, h_centre: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Stage "anchors": z from the ground at the centre cell, pruning by an integral image.
+
+        Returns anchors (A, 7) and their keep mask (A,).
+        """
+        n_x, n_y = self.grid.shape
+        n_cells = n_x * n_y
         z = h_centre[self.anchor_row, self.anchor_col] + 0.5 * self.anchor_boxes[:, 5]
         anchors = torch.cat(
             [self.anchor_boxes[:, :2], z[:, None], self.anchor_boxes[:, 3:]], dim=1
         )
         if self.min_points == 0:
-            keep = torch.ones(anchors.shape[0], dtype=torch.bool, device=dev)
-        else:
-            all_counts = torch.zeros(n_cells + 1, dtype=torch.int64, device=dev).scatter_add(
-                0, lin, torch.ones_like(lin)
-            )[:n_cells].view(n_x, n_y)
-            table = torch.nn.functional.pad(all_counts.cumsum(0).cumsum(1), (1, 0, 1, 0))
-            i0, i1, j0, j1 = self.span[0], self.span[1], self.span[2], self.span[3]
-            inner = table[i1, j1] - table[i0, j1] - table[i1, j0] + table[i0, j0]
-            keep = inner >= self.min_points
+            return anchors, torch.ones(anchors.shape[0], dtype=torch.bool, device=lin.device)
+        counts = torch.zeros(n_cells + 1, dtype=torch.int64, device=lin.device).scatter_add(
+            0, lin, torch.ones_like(lin)
+        )[:n_cells].view(n_x, n_y)
+        table = torch.nn.functional.pad(counts.cumsum(0).cumsum(1), (1, 0, 1, 0))
+        i0, i1, j0, j1 = self.span[0], self.span[1], self.span[2], self.span[3]
+        inner = table[i1, j1] - table[i0, j1] - table[i1, j0] + table[i0, j0]
+        return anchors, inner >= self.min_points
+
+    def encode(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """BEV input (C, X, Y), anchors (A, 7) and their keep mask (A,) of one frame."""
+        lin, inside, h_point, h_centre = self.ground_heights(points)
+        bev = self.bev_input(points, lin, inside, h_point)
+        anchors, keep = self.anchors(lin, h_centre)
         return bev, anchors, keep
 
     # -- 4. the detector -----------------------------------------------------------------------
+
+    def propose(self, features: torch.Tensor, anchors: torch.Tensor, keep: torch.Tensor):
+        """Stage "RPN": proposals (fixed P, with ``valid``) of the unpruned anchors."""
+        det = self.detector
+        rpn = det.rpn
+        geometry = {"origin_xy_m": det.origin_xy_m, "cell_size_m": det.feature_cell_m}
+        # the unpruned anchors, padded with pre_n empty slots (a fixed top-k size)
+        pre_n = rpn.pre_nms_top_n[1]
+        fmap = rpn.bottleneck(features).contiguous(memory_format=torch.channels_last)
+        idx = torch.nonzero(keep).flatten()
+        anchors_aa = ops.boxes_to_axis_aligned(anchors[idx])
+        logits, deltas = rpn.score(fmap, anchors_aa, **geometry)
+        pad_boxes = anchors_aa.new_zeros(pre_n, 6)
+        pad_boxes[:, 3:] = 1.0  # unit boxes at the origin: finite codes, masked out below
+        anchors_aa = torch.cat([anchors_aa, pad_boxes])
+        logits = torch.cat([logits, logits.new_full((pre_n,), -math.inf)])
+        deltas = torch.cat([deltas, deltas.new_zeros(pre_n, 6)])
+        return rpn.select(anchors_aa, logits, deltas, torch.isfinite(logits), training=False)
+
+    def refine(self, features: torch.Tensor, proposals) -> tuple[torch.Tensor, ...]:
+        """Stage "stage 2": class logits, box deltas and direction logits of the proposals."""
+        det = self.detector
+        geometry = {"origin_xy_m": det.origin_xy_m, "cell_size_m": det.feature_cell_m}
+        return det.roi_heads.predict_raw(features, proposals.boxes_aa, **geometry)
+
+    def suppress(self, raw: tuple[torch.Tensor, ...], proposals) -> tuple[torch.Tensor, ...]:
+        """Stage "NMS": decode, threshold and rotated BEV NMS (fixed D, with ``valid``)."""
+        cls, deltas, dirs = raw
+        return self.detector.roi_heads.postprocess(
+            cls, deltas, dirs, proposals.boxes_aa, proposals.valid
+        )
 
     def forward(
         self, points: torch.Tensor
@@ -399,26 +465,10 @@ class DetectorGraph(nn.Module):
         boxes (D, 7), scores (D,), labels (D,), valid (D,)
             As :class:`GraphOutput` (a tuple, so that the exported graph's output is plain).
         """
-        det = self.detector
-        rpn, heads = det.rpn, det.roi_heads
-        geometry = {"origin_xy_m": det.origin_xy_m, "cell_size_m": det.feature_cell_m}
         bev, anchors, keep = self.encode(points)
-        features = det.encoder(bev[None])
-        # stage 1 on the unpruned anchors, padded with pre_n empty slots (fixed top-k size)
-        pre_n = rpn.pre_nms_top_n[1]
-        fmap = rpn.bottleneck(features).contiguous(memory_format=torch.channels_last)
-        idx = torch.nonzero(keep).flatten()
-        anchors_aa = ops.boxes_to_axis_aligned(anchors[idx])
-        logits, deltas = rpn.score(fmap, anchors_aa, **geometry)
-        pad_boxes = anchors_aa.new_zeros(pre_n, 6)
-        pad_boxes[:, 3:] = 1.0  # unit boxes at the origin: finite codes, masked out below
-        anchors_aa = torch.cat([anchors_aa, pad_boxes])
-        logits = torch.cat([logits, logits.new_full((pre_n,), -math.inf)])
-        deltas = torch.cat([deltas, deltas.new_zeros(pre_n, 6)])
-        prop = rpn.select(anchors_aa, logits, deltas, torch.isfinite(logits), training=False)
-        # stage 2 on the fixed-size proposals
-        cls, box_deltas, dirs = heads.predict_raw(features, prop.boxes_aa, **geometry)
-        return heads.postprocess(cls, box_deltas, dirs, prop.boxes_aa, prop.valid)
+        features = self.detector.encoder(bev[None])
+        proposals = self.propose(features, anchors, keep)
+        return self.suppress(self.refine(features, proposals), proposals)
 
     def detect(self, points: torch.Tensor) -> Detections:
         """Eager-mode detections of one frame (checks its input)."""

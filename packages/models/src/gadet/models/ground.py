@@ -8,8 +8,10 @@ forward:
    binned into the grid with ``scatter_reduce(..., "amax")`` (points outside the region or z band
    go to a spare slot);
 2. a separable min filter that ignores empty cells: empty cells hold +inf and the filter is
-   ``-max_pool2d(-h)`` along x then along y (max_pool2d pads with -inf, i.e. +inf after the
-   negation, so the border behaves like empty cells);
+   ``-max(-h)`` over the window along x then along y, padded with -inf (+inf after the
+   negation, so the border behaves like empty cells), by doubling as the numpy version does
+   (windows 1, 2, 4, ..., then two overlapping ones: a few whole-array maxima instead of
+   ``max_pool2d``, which costs about 5x more on CPU);
 3. the codes decoded to metres with the same float32 operations as numpy, NaN in empty cells.
 
 Quantisation is monotone, so it commutes with max and min; with the same float32 arithmetic the
@@ -87,12 +89,28 @@ def estimate_ground_surface_torch(
     valid = hmap > -math.inf
 
     # 2. min filter ignoring empty cells: empty = +inf; (n_x, n_y) -> (1, 1, n_x, n_y)
-    neg = torch.where(valid, -hmap, torch.full_like(hmap, -math.inf))[None, None]
-    w = 2 * r + 1
-    neg = F.max_pool2d(neg, kernel_size=(w, 1), stride=1, padding=(r, 0))
-    neg = F.max_pool2d(neg, kernel_size=(1, w), stride=1, padding=(0, r))
-    surf_codes = -neg[0, 0]
+    neg = torch.where(valid, -hmap, torch.full_like(hmap, -math.inf))
+    neg = _max_filter(_max_filter(neg, r, dim=0), r, dim=1)
+    surf_codes = -neg
 
     # 3. decode as numpy does: the numpy codes are shifted by -1, then c * q + (z0 + 1.5 q)
     height = (surf_codes - 1.0) * const(q_np) + const(z0_np + np.float32(1.5) * q_np)
     return torch.where(valid, height, torch.full_like(height, invalid_value))
+
+
+def _max_filter(x: torch.Tensor, r: int, *, dim: int) -> torch.Tensor:
+    """Windowed max over ``2 r + 1`` entries along ``dim``, padded with -inf; same shape."""
+    w = 2 * r + 1
+    pad = [0, 0, 0, 0]
+    pad[2 * (1 - dim)] = pad[2 * (1 - dim) + 1] = r  # F.pad lists the last dim first
+    a = F.pad(x, pad, value=-math.inf)
+    n = a.shape[dim]
+    s = 1
+    while 2 * s <= w:
+        a = torch.maximum(a.narrow(dim, 0, n - s), a.narrow(dim, s, n - s))
+        n -= s
+        s *= 2
+    if w - s:  # two overlapping s-windows cover the whole window
+        t = w - s
+        a = torch.maximum(a.narrow(dim, 0, n - t), a.narrow(dim, t, n - t))
+    return a

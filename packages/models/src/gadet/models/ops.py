@@ -477,3 +477,46 @@ def crop_bev(
     grid = torch.stack([gy, gx], dim=-1).transpose(0, 1).reshape(1, size * size, k, 2)
     out = F.grid_sample(features, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
     return out.reshape(c * size * size, k).t()
+
+
+def crop_bev_axis_aligned(
+    features: torch.Tensor,
+    boxes_aa: torch.Tensor,
+    *,
+    origin_xy_m: tuple[float, float],
+    cell_size_m: float,
+    size: int = 7,
+) -> torch.Tensor:
+    """:func:`crop_bev` of axis-aligned boxes, the same values bit for bit, at less cost.
+
+    Both stages crop axis-aligned boxes (anchors and proposals). Without a rotation the sample
+    positions are separable, ``x`` depends on the row only and ``y`` on the column only, so the
+    ``(K, S, S)`` position arithmetic of :func:`crop_sample_points` shrinks to ``(K, S)`` and
+    the grid is written once in its final layout. With yaw 0, ``cos = 1`` and ``sin = 0``
+    exactly, so every position is the same float as :func:`crop_bev`'s.
+
+    Parameters
+    ----------
+    features : Tensor of shape (1, C, X', Y')
+    boxes_aa : Tensor of shape (K, 6)
+        ``[x, y, z, dx, dy, dz]``.
+
+    Returns
+    -------
+    Tensor of shape (K, C * S * S)
+        As :func:`crop_bev`.
+    """
+    k = boxes_aa.shape[0]
+    c = features.shape[1]
+    n_x, n_y = features.shape[2], features.shape[3]
+    steps = (torch.arange(size, dtype=boxes_aa.dtype, device=boxes_aa.device) + 0.5) / size - 0.5
+    x = boxes_aa[:, 0, None] + steps[None, :] * boxes_aa[:, 3, None]  # (K, S) along rows
+    y = boxes_aa[:, 1, None] + steps[None, :] * boxes_aa[:, 4, None]  # (K, S) along columns
+    gx = ((x - origin_xy_m[0]) / (cell_size_m * n_x) * 2 - 1).t()  # (S, K)
+    gy = ((y - origin_xy_m[1]) / (cell_size_m * n_y) * 2 - 1).t()
+    # (S rows, S columns, K, 2) -> (1, S*S, K, 2), as crop_bev lays it out
+    grid = torch.stack(
+        [gy[None, :, :].expand(size, size, k), gx[:, None, :].expand(size, size, k)], dim=-1
+    ).reshape(1, size * size, k, 2)
+    out = F.grid_sample(features, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
+    return out.reshape(c * size * size, k).t()

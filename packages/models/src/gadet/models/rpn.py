@@ -244,9 +244,9 @@ class RegionProposalNetwork(nn.Module):
         origin_xy_m: tuple[float, float],
         cell_size_m: float,
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        crops = ops.crop_bev(
+        crops = ops.crop_bev_axis_aligned(
             features,
-            ops.axis_aligned_to_boxes(anchors_aa),
+            anchors_aa,
             origin_xy_m=origin_xy_m,
             cell_size_m=cell_size_m,
             size=self.crop_size,

@@ -107,9 +107,9 @@ class RoiHeads(nn.Module):
         cell_size_m: float,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Class logits (P, n + 1), box deltas (P, 8) and direction logits (P, 2) of one frame."""
-        crops = ops.crop_bev(
+        crops = ops.crop_bev_axis_aligned(
             features,
-            ops.axis_aligned_to_boxes(proposals_aa),
+            proposals_aa,
             origin_xy_m=origin_xy_m,
             cell_size_m=cell_size_m,
             size=self.crop_size,

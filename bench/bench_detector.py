@@ -1,0 +1,322 @@
+#!/usr/bin/env python
+"""Detector speed on 2 CPU threads: training step, inference per stage, surface vs plane, export.
+
+Usage: ``.venv/bin/python bench/bench_detector.py [--steps 10] [--frames 9] [--no-export]``
+
+Settings: the region, classes, anchor sizes and ground settings of configs/data/synthetic.yaml
+(360 degrees, 100 x 60 m at 0.2 m, Car / Pedestrian / Cyclist), the model of
+configs/model/cpu.yaml, seed 0, untrained (speed does not depend on the weights, except through
+the number of candidates entering the second stage's NMS, which the untrained model fills).
+Frames: the 9 full 360-degree KITTI object frames of ``../shared/data/kitti_object`` (110k to
+127k points), with their labels as GT for the training steps. ``torch.set_num_threads(2)``.
+
+Timed:
+
+(a) a training step (batch of 1 frame, encoded beforehand by the data pipeline): forward of both
+    stages with targets and sampling, backward, Adam step; median of ``--steps`` steps after
+    2 warm-up steps, over the frames in turn;
+(b) inference per frame, two ways:
+    - the data pipeline: ``FrameEncoder.encode`` in numpy (ground model, BEV slices, anchors with
+      integral-image pruning, timed apart) then the eager detector;
+    - the one-graph inference (:class:`gadet.models.export.DetectorGraph`, eager), per stage:
+      ground, BEV, anchors, encoder, RPN, stage 2, NMS;
+(c) both of (b) for ``ground: surface`` and ``ground: plane``, in the same run;
+(d) the ``torch.export`` program of (b)'s graph (surface and plane), per frame.
+
+Targets (issue 6): training step <= 1 s, inference <= 250 ms per frame, surface no slower than
+plane. Writes ``bench/results/detector.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+DATA = REPO.parent / "shared" / "data" / "kitti_object" / "training"
+RESULT = REPO / "bench" / "results" / "detector.json"
+TRAIN_TARGET_S = 1.0
+INFER_TARGET_S = 0.25
+DATA_KEYS = (
+    "classes", "anchor_sizes", "x_range_m", "y_range_m", "z_range_m", "cell_size_m",
+    "ground_window_m", "anchor_stride_m", "anchor_min_points",
+)
+
+
+def stats(values: list[float]) -> dict[str, float]:
+    v = np.asarray(values, dtype=np.float64)
+    return {"median_s": float(np.median(v)), "min_s": float(v.min()), "max_s": float(v.max()),
+            "runs": int(len(v))}
+
+
+def load_frames(n: int) -> list[tuple[np.ndarray, np.ndarray, list[str]]]:
+    from gadet.datasets.kitti.calib import read_calib
+    from gadet.datasets.kitti.convert import boxes_camera_to_lidar
+    from gadet.datasets.kitti.labels import read_label
+    from gadet.datasets.kitti.object import read_velodyne
+
+    frames = []
+    for path in sorted((DATA / "velodyne").glob("*.bin"))[:n]:
+        objects = [o for o in read_label(DATA / "label_2" / f"{path.stem}.txt")
+                   if o.type != "DontCare"]
+        calib = read_calib(DATA / "calib" / f"{path.stem}.txt")
+        boxes = boxes_camera_to_lidar(objects, calib).astype(np.float32).reshape(-1, 7)
+        frames.append((read_velodyne(path), boxes, [o.type for o in objects]))
+    return frames
+
+
+def settings() -> tuple[dict, dict]:
+    import yaml
+
+    data = yaml.safe_load((REPO / "configs" / "data" / "synthetic.yaml").read_text())["data"]
+    model = yaml.safe_load((REPO / "configs" / "model" / "cpu.yaml").read_text())["model"]
+    return {k: data[k] for k in DATA_KEYS}, model
+
+
+def build(ground: str):
+    import torch
+
+    from gadet.geometry.grid import BevGrid
+    from gadet.models.data import FrameEncoder
+    from gadet.models.lit import GroundAwareDetector
+
+    data, model_cfg = settings()
+    torch.manual_seed(0)
+    model = GroundAwareDetector(**data, ground=ground, **model_cfg)
+    grid = BevGrid(*data["x_range_m"], *data["y_range_m"], *data["z_range_m"],
+                   data["cell_size_m"])
+    encoder = FrameEncoder(
+        grid=grid, classes=data["classes"], anchor_sizes=data["anchor_sizes"], ground=ground,
+        window_m=data["ground_window_m"], anchor_stride_m=data["anchor_stride_m"],
+        min_points=data["anchor_min_points"],
+    )
+    return model, encoder
+
+
+def clock() -> float:
+    return time.perf_counter()
+
+
+def bench_training(frames, steps: int) -> dict:
+    import torch
+
+    from gadet.models.data import collate
+
+    model, encoder = build("surface")
+    batches = [collate([encoder.encode(p, b, n)]) for p, b, n in frames]
+    model.train()
+    opt = torch.optim.Adam(model.parameters(), lr=1e-3)
+    times = []
+    for step in range(steps + 2):
+        batch = batches[step % len(batches)]
+        gen = torch.Generator().manual_seed(step)
+        t0 = clock()
+        _, losses = model.model(batch.bev, batch.anchors, batch.anchor_valid,
+                                gt_boxes=batch.gt_boxes, gt_classes=batch.gt_classes,
+                                generator=gen)
+        loss = torch.stack(list(losses.values())).sum()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        if step >= 2:
+            times.append(clock() - t0)
+    return {**stats(times), "target_s": TRAIN_TARGET_S, "batch_size": 1,
+            "met": bool(np.median(times) <= TRAIN_TARGET_S)}
+
+
+def bench_inference(frames, ground: str, export: bool) -> dict:
+    import torch
+
+    from gadet.geometry.anchors import generate_anchors
+    from gadet.geometry.bev import bev_features
+    from gadet.models.data import collate
+    from gadet.models.export import DetectorGraph, ExportedDetector, export_program
+
+    model, encoder = build(ground)
+    model.eval()
+    graph = DetectorGraph.from_lightning(model)
+    pipeline: dict[str, list[float]] = {}
+    stages: dict[str, list[float]] = {}
+    totals: dict[str, list[float]] = {"pipeline": [], "graph": []}
+    counts = {"anchors_kept": [], "detections": []}
+
+    def timed(table, name, fn, *args):
+        t0 = clock()
+        out = fn(*args)
+        table.setdefault(name, []).append(clock() - t0)
+        return out
+
+    def anchors_of(pts, ground_model):
+        return generate_anchors(pts, encoder.grid, ground_model, encoder.anchor_sizes,
+                                stride_m=encoder.anchor_stride_m, min_points=encoder.min_points)
+
+    with torch.no_grad():
+        for warm, (points, boxes, names) in [(True, frames[0])] + [(False, f) for f in frames]:
+            # the data pipeline in numpy, then the eager detector
+            pipe: dict[str, list[float]] = {}
+            pts = timed(pipe, "crop", encoder.crop_points, points)
+            ground_model = timed(pipe, "ground", encoder.ground_model, pts)
+            timed(pipe, "bev", bev_features, pts, encoder.grid, ground_model)
+            timed(pipe, "anchors", anchors_of, pts, ground_model)
+            # (the same encoding again, untimed, packed as the detector's batch)
+            batch = collate([encoder.encode(points, boxes, names, ground=ground_model)])
+            timed(pipe, "detector", model.model, batch.bev, batch.anchors, batch.anchor_valid)
+            pipe_total = sum(v[0] for v in pipe.values())
+            # the one graph, stage by stage
+            tensor = torch.from_numpy(points)
+            st: dict[str, list[float]] = {}
+            t0 = clock()
+            lin, inside, h_point, h_centre = timed(st, "ground", graph.ground_heights, tensor)
+            bev = timed(st, "bev", graph.bev_input, tensor, lin, inside, h_point)
+            anchors, keep = timed(st, "anchors", graph.anchors, lin, h_centre)
+            features = timed(st, "encoder", graph.detector.encoder, bev[None])
+            proposals = timed(st, "rpn", graph.propose, features, anchors, keep)
+            raw = timed(st, "stage2", graph.refine, features, proposals)
+            out = timed(st, "nms", graph.suppress, raw, proposals)
+            graph_total = clock() - t0
+            if warm:
+                continue
+            for k, v in pipe.items():
+                pipeline.setdefault(k, []).extend(v)
+            for k, v in st.items():
+                stages.setdefault(k, []).extend(v)
+            totals["pipeline"].append(pipe_total)
+            totals["graph"].append(graph_total)
+            counts["anchors_kept"].append(int(keep.sum()))
+            counts["detections"].append(int(out[3].sum()))
+
+    result = {
+        "pipeline_total": stats(totals["pipeline"]),
+        "pipeline_stages": {k: stats(v) for k, v in pipeline.items()},
+        "graph_total": stats(totals["graph"]),
+        "graph_stages": {k: stats(v) for k, v in stages.items()},
+        "anchors_kept_median": float(np.median(counts["anchors_kept"])),
+        "anchors_total": int(graph.anchor_boxes.shape[0]),
+        "detections_median": float(np.median(counts["detections"])),
+        "target_s": INFER_TARGET_S,
+    }
+    if export:
+        t0 = clock()
+        exported = ExportedDetector(export_program(graph, torch.from_numpy(frames[0][0])))
+        result["export_s"] = clock() - t0
+        exported(torch.from_numpy(frames[0][0]))  # warm-up
+        times = []
+        for points, _, _ in frames:
+            t0 = clock()
+            exported(torch.from_numpy(points))
+            times.append(clock() - t0)
+        result["exported_total"] = stats(times)
+    return result
+
+
+def machine() -> dict:
+    import torch
+
+    return {"processor": platform.processor(), "cpu_count": os.cpu_count(),
+            "platform": platform.platform(), "python": platform.python_version(),
+            "numpy": np.__version__, "torch": torch.__version__,
+            "torch_threads": torch.get_num_threads(),
+            "load_average_at_start": list(os.getloadavg())}
+
+
+def tune_malloc() -> dict:
+    """Keep freed memory in the process (glibc ``mallopt``), as an allocator like jemalloc would.
+
+    PyTorch's CPU tensors come from ``malloc``; with glibc's defaults, blocks of a few MB are
+    returned to the kernel on free and page-faulted in again on the next call, which on this VM
+    costs about 10x the arithmetic of a 1 MB elementwise op. Raising the mmap threshold to its
+    maximum (32 MB) and never trimming keeps those pages (the PyTorch CPU tuning guide's advice
+    to use jemalloc or tcmalloc addresses the same cost).
+    """
+    import ctypes
+
+    libc = ctypes.CDLL("libc.so.6")
+    m_trim_threshold, m_top_pad, m_mmap_threshold = -1, -2, -3
+    ok = [
+        libc.mallopt(m_mmap_threshold, 32 * 1024 * 1024),
+        libc.mallopt(m_trim_threshold, 2**31 - 1),
+        libc.mallopt(m_top_pad, 256 * 1024 * 1024),
+    ]
+    return {"mallopt": "M_MMAP_THRESHOLD=32MB, M_TRIM_THRESHOLD=2GB, M_TOP_PAD=256MB",
+            "applied": all(v == 1 for v in ok)}
+
+
+def run_all(frames, threads: int, steps: int, export: bool) -> dict:
+    """(a) to (d) at one thread count."""
+    import torch
+
+    torch.set_num_threads(threads)
+    results = {"training_step": bench_training(frames, steps)}
+    print(f"[{threads} threads] training step: {results['training_step']['median_s']:.3f} s",
+          flush=True)
+    for ground in ("surface", "plane"):
+        r = bench_inference(frames, ground, export=export)
+        results[f"inference_{ground}"] = r
+        print(f"[{threads} threads] inference {ground}: pipeline "
+              f"{r['pipeline_total']['median_s']:.3f} s, graph {r['graph_total']['median_s']:.3f} s"
+              + (f", exported {r['exported_total']['median_s']:.3f} s" if "exported_total" in r
+                 else ""), flush=True)
+    s, p = results["inference_surface"], results["inference_plane"]
+    results["surface_over_plane"] = {
+        key: s[key]["median_s"] / p[key]["median_s"]
+        for key in ("pipeline_total", "graph_total", "exported_total") if key in s and key in p
+    }
+    results["targets"] = {
+        "training_step_le_1s": results["training_step"]["met"],
+        "inference_le_250ms": {
+            k: s[k]["median_s"] <= INFER_TARGET_S
+            for k in ("pipeline_total", "graph_total", "exported_total") if k in s
+        },
+        "surface_no_slower_than_plane": {
+            k: v <= 1.0 for k, v in results["surface_over_plane"].items()
+        },
+    }
+    return results
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, default=10, help="timed training steps")
+    parser.add_argument("--frames", type=int, default=9, help="KITTI frames (1 to 9)")
+    parser.add_argument("--threads", type=int, nargs="+", default=[2, 1],
+                        help="torch thread counts to run at (2 is the target's)")
+    parser.add_argument("--no-export", action="store_true", help="skip (d)")
+    parser.add_argument("--default-malloc", action="store_true",
+                        help="keep glibc's allocator defaults (see tune_malloc)")
+    args = parser.parse_args(argv)
+
+    allocator = {"mallopt": "glibc defaults"} if args.default_malloc else tune_malloc()
+    started = dt.datetime.now(dt.UTC).isoformat(timespec="seconds")
+    info = {**machine(), "allocator": allocator}
+    frames = load_frames(args.frames)
+    results = {f"threads_{n}": run_all(frames, n, args.steps, not args.no_export)
+               for n in args.threads}
+    info["load_average_at_end"] = list(os.getloadavg())
+    record = {
+        "name": "detector",
+        "date": started,
+        "command": "python bench/bench_detector.py " + " ".join(sys.argv[1:] if argv is None
+                                                                else argv),
+        "machine": info,
+        "settings": {"data": "configs/data/synthetic.yaml", "model": "configs/model/cpu.yaml",
+                     "frames": f"{len(frames)} KITTI object frames, 360 degrees",
+                     "points_median": float(np.median([len(f[0]) for f in frames]))},
+        "results": results,
+    }
+    RESULT.parent.mkdir(parents=True, exist_ok=True)
+    RESULT.write_text(json.dumps(record, indent=2) + "\n")
+    print(json.dumps({k: v["targets"] for k, v in results.items()}, indent=2))
+    print(f"wrote {RESULT}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
