@@ -236,3 +236,62 @@ def test_prepared_frames_are_the_serial_ones():
     assert p.frame_row["n_points"] == 3000
     counts = points_in_boxes(frames[1].points, frames[1].boxes).sum(axis=0)
     assert p.gt_columns["n_points"].tolist() == counts.tolist()
+
+
+class CountingSource(InMemorySource):
+    """Appends one line per load to a file: the pool's worker processes count too."""
+
+    def __init__(self, frames, log: Path) -> None:
+        super().__init__(frames)
+        self.log = log
+
+    def load(self, drive: str, frame_id: str) -> Frame:
+        with open(self.log, "a") as f:
+            f.write(f"{drive}/{frame_id}\n")
+        return super().load(drive, frame_id)
+
+
+def test_parallel_mcap_reuses_the_shards_frames_and_resumes(tmp_path):
+    frames = [small_frame(i, d) for d in ("d0", "d1") for i in range(4)]
+    build_shards(InMemorySource(frames), tmp_path / "serial", split="train", shard_size_mb=0.1,
+                 mcap=True)
+    log = tmp_path / "loads.txt"
+    out = tmp_path / "par"
+    build_shards(CountingSource(frames, log), out, split="train", shard_size_mb=0.1, mcap=True,
+                 workers=2)
+    loads = log.read_text().splitlines()
+    # one load per frame, plus the plan's look at the first frame; none for the MCAP files
+    assert sorted(loads) == sorted([f"{f.drive}/{f.frame_id}" for f in frames] + ["d0/0000000000"])
+    assert tree_bytes(out) == tree_bytes(tmp_path / "serial")
+    # shards kept, an MCAP file lost: the rerun writes it alone (in the pool), same bytes
+    (out / "mcap" / "train-d1.mcap").unlink()
+    again = build_shards(InMemorySource(frames), out, split="train", shard_size_mb=0.1,
+                         mcap=True, workers=2)
+    assert again.n_units_built == 1
+    assert tree_bytes(out) == tree_bytes(tmp_path / "serial")
+
+
+def test_a_failing_mcap_writer_fails_the_parallel_build(tmp_path, monkeypatch):
+    import errno
+
+    from gadet.datasets.shards import build as build_module
+
+    real = build_module.write_mcap
+
+    def full_disk(path, frames):
+        for k, _f in enumerate(frames):
+            if k == 2:
+                raise OSError(errno.ENOSPC, "No space left on device")
+        return real(path, frames)
+
+    monkeypatch.setattr(build_module, "write_mcap", full_disk)
+    frames = [small_frame(i) for i in range(40)]  # more than the tee's queue holds
+    out = tmp_path / "out"
+    with pytest.raises(OSError) as err:
+        build_shards(InMemorySource(frames), out, split="train", mcap=True, workers=2)
+    assert err.value.errno == errno.ENOSPC
+    assert not list(out.rglob(".*tmp-*"))
+    man = load_manifest(out)
+    assert not man.complete and not any(rel.startswith("mcap/") for rel in man.files)
+    for rel in man.files:
+        assert man.verify_file(out, rel) is None, rel

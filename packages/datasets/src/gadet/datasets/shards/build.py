@@ -24,7 +24,9 @@ import hashlib
 import json
 import multiprocessing
 import os
+import queue
 import shutil
+import threading
 import zlib
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
@@ -197,10 +199,14 @@ class PreparedFrame:
     frame_row: dict
     objects: dict
     gt_columns: dict
+    frame: Frame | None = None
 
 
-def prepare_frame(source: FrameSource, unit: ShardUnit, frame_id: str) -> PreparedFrame:
-    """Load one frame of ``unit`` and encode its sample, index rows and GT database rows."""
+def prepare_frame(
+    source: FrameSource, unit: ShardUnit, frame_id: str, *, keep_frame: bool = False
+) -> PreparedFrame:
+    """Load one frame of ``unit`` and encode its sample, index rows and GT database rows
+    (``keep_frame``: the frame too, for an MCAP file written alongside)."""
     frame = source.load(unit.drive, frame_id)
     sample = frame_to_sample(frame)
     key = sample["__key__"]
@@ -214,7 +220,11 @@ def prepare_frame(source: FrameSource, unit: ShardUnit, frame_id: str) -> Prepar
         member_crc32=crc,
     )
     return PreparedFrame(
-        sample=sample, frame_row=rows.frame, objects=rows.objects, gt_columns=gt.columns
+        sample=sample,
+        frame_row=rows.frame,
+        objects=rows.objects,
+        gt_columns=gt.columns,
+        frame=frame if keep_frame else None,
     )
 
 
@@ -265,9 +275,12 @@ def run_shard_unit(
     return entries
 
 
-def run_mcap_unit(source: FrameSource, unit: McapUnit, out_dir: str) -> dict[str, dict]:
-    """Write one MCAP file; return its manifest entry."""
-    frames = (source.load(unit.drive, fid) for fid in unit.frame_ids)
+def run_mcap_unit(
+    source: FrameSource, unit: McapUnit, out_dir: str, frames: Iterable[Frame] | None = None
+) -> dict[str, dict]:
+    """Write one MCAP file; return its manifest entry (``frames``: the unit's, already loaded)."""
+    if frames is None:
+        frames = (source.load(unit.drive, fid) for fid in unit.frame_ids)
     digest = write_mcap(Path(out_dir) / unit.path, frames)
     return {unit.path: _entry(digest, "mcap", unit.split, n_samples=len(unit.frame_ids))}
 
@@ -285,13 +298,65 @@ _POOL_SOURCE: FrameSource | None = None
 
 
 def _pool_prepare(args) -> PreparedFrame:
-    unit, frame_id = args
-    return prepare_frame(_POOL_SOURCE, unit, frame_id)
+    unit, frame_id, keep_frame = args
+    return prepare_frame(_POOL_SOURCE, unit, frame_id, keep_frame=keep_frame)
 
 
 def _pool_mcap(args) -> tuple[int, dict[str, dict]]:
     unit, out_dir = args
     return 0, run_mcap_unit(_POOL_SOURCE, unit, out_dir)
+
+
+_END, _ABORT = object(), object()
+
+
+class _McapTee:
+    """Writes one MCAP unit in a thread from the frames the shards of its drive receive, so that
+    a frame is loaded once for both (``write_mcap``, the serial path's code: the same bytes)."""
+
+    def __init__(self, unit: McapUnit, out_dir: str) -> None:
+        self.unit = unit
+        self.out_dir = out_dir
+        self._queue: queue.Queue = queue.Queue(maxsize=16)
+        self._result: dict = {}
+        self._thread = threading.Thread(target=self._write, daemon=True)
+        self._thread.start()
+
+    def _frames(self) -> Iterable[Frame]:
+        while True:
+            item = self._queue.get()
+            if item is _END:
+                return
+            if item is _ABORT:
+                raise RuntimeError(f"{self.unit.path}: build stopped")
+            yield item
+
+    def _write(self) -> None:
+        try:
+            self._result["entries"] = run_mcap_unit(
+                InMemorySource([]), self.unit, self.out_dir, frames=self._frames()
+            )
+        except BaseException as err:  # handed to the main thread by close()
+            self._result["error"] = err
+
+    def put(self, item) -> None:
+        while True:
+            try:
+                self._queue.put(item, timeout=0.2)
+                return
+            except queue.Full:
+                if not self._thread.is_alive():  # the writer failed: report its error
+                    raise self._result.get("error") or RuntimeError(
+                        f"{self.unit.path}: the MCAP writer stopped"
+                    ) from None
+
+    def close(self, *, abort: bool = False) -> dict[str, dict]:
+        if self._thread.is_alive():
+            self.put(_ABORT if abort else _END)
+            self._thread.join()
+        if "error" in self._result and not abort:
+            raise self._result["error"]
+        return self._result.get("entries", {})
 
 
 def _run_parallel(
@@ -301,34 +366,66 @@ def _run_parallel(
 
     The frames are prepared in the pool (loading, cropping, encoding, points in boxes), in order,
     one task per frame; this process writes each shard from them, so that even a single shard
-    uses every worker, and the bytes are those of a serial build. MCAP units run whole in the
-    pool, started first. At most two shards' frames are in flight at a time.
+    uses every worker, and the bytes are those of a serial build. An MCAP unit whose drive's
+    shards are all being built is written in a thread from the same frames (:class:`_McapTee`);
+    other MCAP units run whole in the pool, started first. At most two shards' frames are in
+    flight at a time.
     """
     global _POOL_SOURCE
     shard_units = [u for u in todo if isinstance(u, ShardUnit)]
     mcap_units = [u for u in todo if not isinstance(u, ShardUnit)]
+    building = {}
+    for u in shard_units:
+        building.setdefault(u.drive, []).extend(u.frame_ids)
+    teed = {u.drive: u for u in mcap_units if tuple(building.get(u.drive, ())) == u.frame_ids}
+    last_shard = {u.drive: k for k, u in enumerate(shard_units)}
+    tees: dict[str, _McapTee] = {}
     _POOL_SOURCE = source
     try:
         ctx = multiprocessing.get_context("fork")
         with ctx.Pool(workers) as pool:
-            mcaps = [pool.apply_async(_pool_mcap, ((u, out_dir),)) for u in mcap_units]
+            mcaps = [
+                pool.apply_async(_pool_mcap, ((u, out_dir),))
+                for u in mcap_units
+                if u.drive not in teed
+            ]
             streams = {}
 
             def start(k: int) -> None:
                 if k < len(shard_units):
                     u = shard_units[k]
-                    streams[k] = pool.imap(_pool_prepare, [(u, fid) for fid in u.frame_ids])
+                    keep = u.drive in teed
+                    tasks = [(u, fid, keep) for fid in u.frame_ids]
+                    streams[k] = pool.imap(_pool_prepare, tasks)
+
+            def teed_stream(unit: ShardUnit, stream: Iterable[PreparedFrame]):
+                tee = tees.get(unit.drive)
+                if tee is None and unit.drive in teed:
+                    tee = tees[unit.drive] = _McapTee(teed[unit.drive], out_dir)
+                for p in stream:
+                    if tee is not None:
+                        tee.put(p.frame)
+                    yield p
 
             start(0)
             start(1)
             for k, unit in enumerate(shard_units):
-                entries = run_shard_unit(source, unit, out_dir, prepared=streams.pop(k))
+                entries = run_shard_unit(
+                    source, unit, out_dir, prepared=teed_stream(unit, streams.pop(k))
+                )
                 start(k + 2)
                 done(len(unit.frame_ids), entries)
+                if last_shard[unit.drive] == k and unit.drive in tees:
+                    done(0, tees.pop(unit.drive).close())
             for result in mcaps:
                 done(*result.get())
     finally:
         _POOL_SOURCE = None
+        for tee in tees.values():  # a failed build: drop the unfinished MCAP files
+            try:
+                tee.close(abort=True)
+            except Exception:  # noqa: BLE001 - the build's own error is the one to report
+                pass
 
 
 def manifest_name(part: tuple[int, int] | None) -> str:
