@@ -64,10 +64,10 @@ def points_in_each_box(points: np.ndarray, boxes: np.ndarray) -> list[np.ndarray
     """The indices (ascending) of the points inside each box: ``gadet.geometry.boxes.
     points_in_boxes`` membership, without its (N, M) matrix.
 
-    Each box is tested only against the points of the x-band ``|x - x_box| <= r`` (``r``: half
-    the BEV diagonal, plus a margin), found by binary search in the points sorted by x; outside
-    that band no point can be inside. ``points_in_boxes`` is elementwise, so testing a subset
-    gives the same answers for the points tested.
+    Each box is tested only against the points with ``|x - x_box| <= r`` and ``|y - y_box| <= r``
+    (``r``: half the BEV diagonal, plus a margin; the x-band found by binary search in the points
+    sorted by x); no other point can be inside. ``points_in_boxes`` is elementwise, so testing a
+    subset gives the same answers for the points tested.
 
     Returns
     -------
@@ -89,7 +89,9 @@ def points_in_each_box(points: np.ndarray, boxes: np.ndarray) -> list[np.ndarray
     hi = np.searchsorted(xs, bb[:, 0] + radius, side="right")
     out = []
     for j in range(m):
-        idx = np.sort(order[lo[j] : hi[j]])
+        idx = order[lo[j] : hi[j]]
+        # the same bound in y: a 360-degree sweep puts many points in a box's x-band
+        idx = np.sort(idx[np.abs(p[idx, 1].astype(np.float64) - bb[j, 1]) <= radius[j]])
         out.append(idx[points_in_boxes(p[idx], b[j : j + 1])[:, 0]] if len(idx) else idx)
     return out
 
