@@ -29,12 +29,12 @@ model:
   roi_batch_size: 64
   score_threshold: 0.3
   learning_rate: 0.003
-  lr_decay_steps: 1000
+  lr_decay_steps: 700
   lr_decay_gamma: 0.5
 trainer:
   accelerator: cpu
   devices: 1
-  max_steps: 1500
+  max_steps: 1000
   log_every_n_steps: 10
   enable_progress_bar: true
   callbacks:
