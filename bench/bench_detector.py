@@ -132,44 +132,68 @@ def bench_training(frames, steps: int) -> dict:
             "met": bool(np.median(times) <= TRAIN_TARGET_S)}
 
 
-def bench_inference(frames, ground: str, export: bool) -> dict:
-    import torch
+_EXPORTED: dict[str, object] = {}  # ground -> ExportedDetector, shared by the thread counts
 
-    from gadet.geometry.anchors import generate_anchors
-    from gadet.geometry.bev import bev_features
-    from gadet.models.data import collate
-    from gadet.models.export import DetectorGraph, ExportedDetector, export_program
 
-    model, encoder = build(ground)
-    model.eval()
-    graph = DetectorGraph.from_lightning(model)
-    pipeline: dict[str, list[float]] = {}
-    stages: dict[str, list[float]] = {}
-    totals: dict[str, list[float]] = {"pipeline": [], "graph": []}
-    counts = {"anchors_kept": [], "detections": []}
+class _Variant:
+    """One ground variant's model, encoder, graph and timings."""
 
-    def timed(table, name, fn, *args):
-        t0 = clock()
-        out = fn(*args)
-        table.setdefault(name, []).append(clock() - t0)
-        return out
+    def __init__(self, ground: str, frames, export: bool) -> None:
+        import torch
 
-    def anchors_of(pts, ground_model):
-        return generate_anchors(pts, encoder.grid, ground_model, encoder.anchor_sizes,
-                                stride_m=encoder.anchor_stride_m, min_points=encoder.min_points)
+        from gadet.models.export import DetectorGraph, ExportedDetector, export_program
 
-    with torch.no_grad():
-        for warm, (points, boxes, names) in [(True, frames[0])] + [(False, f) for f in frames]:
+        self.ground = ground
+        self.model, self.encoder = build(ground)
+        self.model.eval()
+        self.graph = DetectorGraph.from_lightning(self.model)
+        self.pipeline: dict[str, list[float]] = {}
+        self.stages: dict[str, list[float]] = {}
+        self.totals: dict[str, list[float]] = {"pipeline": [], "graph": [], "exported": []}
+        self.counts: dict[str, list[int]] = {"anchors_kept": [], "detections": []}
+        self.export_s = None
+        self.exported = None
+        if export:
+            if ground not in _EXPORTED:
+                t0 = clock()
+                _EXPORTED[ground] = ExportedDetector(
+                    export_program(self.graph, torch.from_numpy(frames[0][0]))
+                )
+                self.export_s = clock() - t0
+            self.exported = _EXPORTED[ground]
+
+    def run(self, frame, *, record: bool) -> None:
+        """Time one frame: numpy pipeline + eager detector, the graph by stage, the export."""
+        import torch
+
+        from gadet.geometry.anchors import generate_anchors
+        from gadet.geometry.bev import bev_features
+        from gadet.models.data import collate
+
+        points, boxes, names = frame
+        enc, graph = self.encoder, self.graph
+
+        def timed(table, name, fn, *args):
+            t0 = clock()
+            out = fn(*args)
+            table.setdefault(name, []).append(clock() - t0)
+            return out
+
+        def anchors_of(pts, ground_model):
+            return generate_anchors(pts, enc.grid, ground_model, enc.anchor_sizes,
+                                    stride_m=enc.anchor_stride_m, min_points=enc.min_points)
+
+        with torch.no_grad():
             # the data pipeline in numpy, then the eager detector
             pipe: dict[str, list[float]] = {}
-            pts = timed(pipe, "crop", encoder.crop_points, points)
-            ground_model = timed(pipe, "ground", encoder.ground_model, pts)
-            timed(pipe, "bev", bev_features, pts, encoder.grid, ground_model)
+            pts = timed(pipe, "crop", enc.crop_points, points)
+            ground_model = timed(pipe, "ground", enc.ground_model, pts)
+            timed(pipe, "bev", bev_features, pts, enc.grid, ground_model)
             timed(pipe, "anchors", anchors_of, pts, ground_model)
             # (the same encoding again, untimed, packed as the detector's batch)
-            batch = collate([encoder.encode(points, boxes, names, ground=ground_model)])
-            timed(pipe, "detector", model.model, batch.bev, batch.anchors, batch.anchor_valid)
-            pipe_total = sum(v[0] for v in pipe.values())
+            batch = collate([enc.encode(points, boxes, names, ground=ground_model)])
+            timed(pipe, "detector", self.model.model, batch.bev, batch.anchors,
+                  batch.anchor_valid)
             # the one graph, stage by stage
             tensor = torch.from_numpy(points)
             st: dict[str, list[float]] = {}
@@ -182,39 +206,59 @@ def bench_inference(frames, ground: str, export: bool) -> dict:
             raw = timed(st, "stage2", graph.refine, features, proposals)
             out = timed(st, "nms", graph.suppress, raw, proposals)
             graph_total = clock() - t0
-            if warm:
-                continue
-            for k, v in pipe.items():
-                pipeline.setdefault(k, []).extend(v)
-            for k, v in st.items():
-                stages.setdefault(k, []).extend(v)
-            totals["pipeline"].append(pipe_total)
-            totals["graph"].append(graph_total)
-            counts["anchors_kept"].append(int(keep.sum()))
-            counts["detections"].append(int(out[3].sum()))
+            exported_total = None
+            if self.exported is not None:
+                t0 = clock()
+                self.exported(tensor)
+                exported_total = clock() - t0
+        if not record:
+            return
+        for k, v in pipe.items():
+            self.pipeline.setdefault(k, []).extend(v)
+        for k, v in st.items():
+            self.stages.setdefault(k, []).extend(v)
+        self.totals["pipeline"].append(sum(v[0] for v in pipe.values()))
+        self.totals["graph"].append(graph_total)
+        if exported_total is not None:
+            self.totals["exported"].append(exported_total)
+        self.counts["anchors_kept"].append(int(keep.sum()))
+        self.counts["detections"].append(int(out[3].sum()))
 
-    result = {
-        "pipeline_total": stats(totals["pipeline"]),
-        "pipeline_stages": {k: stats(v) for k, v in pipeline.items()},
-        "graph_total": stats(totals["graph"]),
-        "graph_stages": {k: stats(v) for k, v in stages.items()},
-        "anchors_kept_median": float(np.median(counts["anchors_kept"])),
-        "anchors_total": int(graph.anchor_boxes.shape[0]),
-        "detections_median": float(np.median(counts["detections"])),
-        "target_s": INFER_TARGET_S,
-    }
-    if export:
-        t0 = clock()
-        exported = ExportedDetector(export_program(graph, torch.from_numpy(frames[0][0])))
-        result["export_s"] = clock() - t0
-        exported(torch.from_numpy(frames[0][0]))  # warm-up
-        times = []
-        for points, _, _ in frames:
-            t0 = clock()
-            exported(torch.from_numpy(points))
-            times.append(clock() - t0)
-        result["exported_total"] = stats(times)
-    return result
+    def result(self) -> dict:
+        ground_dependent = ("ground", "bev", "anchors")
+        out = {
+            "pipeline_total": stats(self.totals["pipeline"]),
+            "pipeline_stages": {k: stats(v) for k, v in self.pipeline.items()},
+            "graph_total": stats(self.totals["graph"]),
+            "graph_stages": {k: stats(v) for k, v in self.stages.items()},
+            # the stages the ground model changes (the detector's work is the same)
+            "pipeline_ground_dependent": stats(
+                np.sum([self.pipeline[k] for k in ground_dependent], axis=0).tolist()
+            ),
+            "graph_ground_dependent": stats(
+                np.sum([self.stages[k] for k in ground_dependent], axis=0).tolist()
+            ),
+            "anchors_kept_median": float(np.median(self.counts["anchors_kept"])),
+            "anchors_total": int(self.graph.anchor_boxes.shape[0]),
+            "detections_median": float(np.median(self.counts["detections"])),
+            "target_s": INFER_TARGET_S,
+        }
+        if self.totals["exported"]:
+            out["exported_total"] = stats(self.totals["exported"])
+        if self.export_s is not None:
+            out["export_s"] = self.export_s
+        return out
+
+
+def bench_inference(frames, export: bool) -> dict[str, dict]:
+    """Both ground variants, interleaved frame by frame (so that load drifts hit both)."""
+    variants = [_Variant(g, frames, export) for g in ("surface", "plane")]
+    for v in variants:
+        v.run(frames[0], record=False)  # warm-up
+    for frame in frames:
+        for v in variants:
+            v.run(frame, record=True)
+    return {v.ground: v.result() for v in variants}
 
 
 def machine() -> dict:
@@ -257,8 +301,7 @@ def run_all(frames, threads: int, steps: int, export: bool) -> dict:
     results = {"training_step": bench_training(frames, steps)}
     print(f"[{threads} threads] training step: {results['training_step']['median_s']:.3f} s",
           flush=True)
-    for ground in ("surface", "plane"):
-        r = bench_inference(frames, ground, export=export)
+    for ground, r in bench_inference(frames, export).items():
         results[f"inference_{ground}"] = r
         print(f"[{threads} threads] inference {ground}: pipeline "
               f"{r['pipeline_total']['median_s']:.3f} s, graph {r['graph_total']['median_s']:.3f} s"
@@ -267,7 +310,8 @@ def run_all(frames, threads: int, steps: int, export: bool) -> dict:
     s, p = results["inference_surface"], results["inference_plane"]
     results["surface_over_plane"] = {
         key: s[key]["median_s"] / p[key]["median_s"]
-        for key in ("pipeline_total", "graph_total", "exported_total") if key in s and key in p
+        for key in ("pipeline_total", "graph_total", "exported_total", "pipeline_ground_dependent",
+                    "graph_ground_dependent") if key in s and key in p
     }
     results["targets"] = {
         "training_step_le_1s": results["training_step"]["met"],

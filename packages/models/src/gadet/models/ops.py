@@ -77,10 +77,18 @@ def iou_axis_aligned_bev(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     Tensor of shape (K, M)
         In [0, 1]; 0 where a box has no area.
     """
-    a_lo, a_hi = a[:, None, :2] - a[:, None, 3:5] / 2, a[:, None, :2] + a[:, None, 3:5] / 2
-    b_lo, b_hi = b[None, :, :2] - b[None, :, 3:5] / 2, b[None, :, :2] + b[None, :, 3:5] / 2
-    overlap = (torch.minimum(a_hi, b_hi) - torch.maximum(a_lo, b_lo)).clamp(min=0)
-    inter = overlap[..., 0] * overlap[..., 1]
+    # per axis on (K, M) arrays from contiguous columns: about half the time of one
+    # broadcast (K, M, 2) array, the same floats
+    inter = None
+    for d in (0, 1):
+        a_half, b_half = a[:, 3 + d] / 2, b[:, 3 + d] / 2
+        a_lo, a_hi = a[:, d] - a_half, a[:, d] + a_half  # (K,)
+        b_lo, b_hi = b[:, d] - b_half, b[:, d] + b_half  # (M,)
+        overlap = torch.minimum(a_hi[:, None], b_hi[None, :]) - torch.maximum(
+            a_lo[:, None], b_lo[None, :]
+        )
+        overlap = overlap.clamp_(min=0)
+        inter = overlap if inter is None else inter.mul_(overlap)
     area_a = a[:, 3] * a[:, 4]
     area_b = b[:, 3] * b[:, 4]
     union = area_a[:, None] + area_b[None, :] - inter
