@@ -106,3 +106,20 @@ def test_empty_frame_keeps_nothing_and_stays_finite():
     assert b.boxes.shape == a.boxes.shape  # the same A in every frame
     with pytest.raises(ValueError, match="min_points"):
         generate_anchors(np.zeros((0, 4)), GRID, surface, SIZES, min_points=-1)
+
+
+def test_cached_lattice_matches_the_direct_computation_and_stays_private():
+    """generate_anchors reuses one lattice plan per configuration; its output must equal the
+    lattice + footprint_counts computed from scratch, and callers must not reach the cache."""
+    rng = np.random.default_rng(5)
+    points = rng.uniform([0, -4, -2, 0], [10, 4, 0, 1], (400, 4)).astype(np.float32)
+    ground = PlaneGround.horizontal(-1.7)
+    first = generate_anchors(points, GRID, ground, SIZES, min_points=2)
+    boxes, cls = anchor_lattice(GRID, SIZES)
+    counts = footprint_counts(boxes, point_count_integral(points, GRID), GRID)
+    np.testing.assert_array_equal(first.keep, counts >= 2)
+    np.testing.assert_array_equal(first.class_index, cls)
+    np.testing.assert_allclose(first.boxes[:, 2], -1.7 + boxes[:, 5] / 2, atol=1e-5)
+    first.boxes[:, 2] = 99.0  # a caller's edit must not leak into the next frame
+    again = generate_anchors(points, GRID, ground, SIZES, min_points=2)
+    np.testing.assert_allclose(again.boxes[:, 2], -1.7 + boxes[:, 5] / 2, atol=1e-5)

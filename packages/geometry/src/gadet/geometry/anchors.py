@@ -13,6 +13,7 @@ Shapes: ``A`` anchors = classes x lattice x (along x) x lattice (along y) x yaws
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
@@ -22,7 +23,14 @@ from gadet.geometry.grid import BevGrid
 from gadet.geometry.ground import GroundModel, _cells
 from gadet.geometry.plane import DEFAULT_SENSOR_HEIGHT_M
 
-__all__ = ["AnchorSet", "anchor_lattice", "generate_anchors", "point_count_integral"]
+__all__ = [
+    "AnchorSet",
+    "anchor_lattice",
+    "footprint_counts",
+    "footprint_spans",
+    "generate_anchors",
+    "point_count_integral",
+]
 
 
 @dataclass(frozen=True)
@@ -135,10 +143,15 @@ def point_count_integral(points, grid: BevGrid) -> np.ndarray:
     return table
 
 
-def footprint_counts(boxes: np.ndarray, table: np.ndarray, grid: BevGrid) -> np.ndarray:
-    """Points within each box's axis-aligned BEV footprint, from a :func:`point_count_integral`.
+def footprint_spans(boxes: np.ndarray, grid: BevGrid) -> tuple[np.ndarray, ...]:
+    """The cell spans ``[i0, i1) x [j0, j1)`` of each box's axis-aligned BEV footprint.
 
-    A cell counts when its centre lies inside the footprint's x and y extent.
+    A cell belongs to a footprint when its centre lies inside the footprint's x and y extent.
+    Spans are clipped to the grid.
+
+    Returns
+    -------
+    i0, i1, j0, j1 : ndarrays of shape (M,), int64
     """
     b = np.asarray(boxes, dtype=np.float64)
     c, s = np.abs(np.cos(b[:, 6])), np.abs(np.sin(b[:, 6]))
@@ -155,8 +168,49 @@ def footprint_counts(boxes: np.ndarray, table: np.ndarray, grid: BevGrid) -> np.
 
     i0, i1 = span(b[:, 0], half_x, grid.x_min_m, n_x)
     j0, j1 = span(b[:, 1], half_y, grid.y_min_m, n_y)
-    i1, j1 = np.maximum(i1, i0), np.maximum(j1, j0)
+    return i0, np.maximum(i1, i0), j0, np.maximum(j1, j0)
+
+
+def _span_counts(spans: tuple[np.ndarray, ...], table: np.ndarray) -> np.ndarray:
+    i0, i1, j0, j1 = spans
     return table[i1, j1] - table[i0, j1] - table[i1, j0] + table[i0, j0]
+
+
+def footprint_counts(boxes: np.ndarray, table: np.ndarray, grid: BevGrid) -> np.ndarray:
+    """Points within each box's axis-aligned BEV footprint, from a :func:`point_count_integral`.
+
+    A cell counts when its centre lies inside the footprint's x and y extent.
+    """
+    return _span_counts(footprint_spans(boxes, grid), table)
+
+
+@dataclass(frozen=True)
+class _LatticePlan:
+    """Everything about a lattice that does not depend on the frame (read-only arrays)."""
+
+    boxes: np.ndarray  # (A, 7) float32, z = 0
+    class_index: np.ndarray  # (A,) int64
+    centre_cell: np.ndarray  # (A,) int64: flat index of the centre's cell in the grid
+    spans: tuple[np.ndarray, ...]  # footprint spans, as footprint_spans
+
+
+@functools.lru_cache(maxsize=8)
+def _lattice_plan(grid: BevGrid, sizes: tuple, stride_m: float, yaws: tuple) -> _LatticePlan:
+    """The lattice, its centre cells and footprint spans, computed once per configuration.
+
+    A training run encodes every frame on the same lattice (about 144k anchors at the default
+    grid): rebuilding it and its spans per frame cost more than the rest of the anchor step.
+    """
+    boxes, class_index = anchor_lattice(grid, dict(sizes), stride_m=stride_m, yaws_rad=yaws)
+    n_x, n_y = grid.shape
+    ci = np.clip(np.floor((boxes[:, 0] - grid.x_min_m) / grid.cell_size_m), 0, n_x - 1)
+    cj = np.clip(np.floor((boxes[:, 1] - grid.y_min_m) / grid.cell_size_m), 0, n_y - 1)
+    plan = _LatticePlan(boxes=boxes, class_index=class_index,
+                        centre_cell=ci.astype(np.int64) * n_y + cj.astype(np.int64),
+                        spans=footprint_spans(boxes, grid))
+    for a in (plan.boxes, plan.class_index, plan.centre_cell, *plan.spans):
+        a.setflags(write=False)
+    return plan
 
 
 def generate_anchors(
@@ -195,21 +249,24 @@ def generate_anchors(
     """
     if min_points < 0:
         raise ValueError(f"min_points must be >= 0, got {min_points}")
-    boxes, class_index = anchor_lattice(grid, sizes, stride_m=stride_m, yaws_rad=yaws_rad)
+    _check_sizes(sizes)
+    plan = _lattice_plan(
+        grid, tuple((str(k), tuple(float(v) for v in lwh)) for k, lwh in sizes.items()),
+        float(stride_m), tuple(float(y) for y in np.asarray(yaws_rad).reshape(-1)),
+    )
     heights = np.asarray(ground.height_grid(grid), dtype=np.float32)
     if heights.shape != grid.shape:
         raise ValueError(
             f"ground.height_grid(grid) must have shape {grid.shape}, got {heights.shape}"
         )
-    n_x, n_y = grid.shape
-    ci = np.clip(np.floor((boxes[:, 0] - grid.x_min_m) / grid.cell_size_m), 0, n_x - 1)
-    cj = np.clip(np.floor((boxes[:, 1] - grid.y_min_m) / grid.cell_size_m), 0, n_y - 1)
-    z = heights[ci.astype(np.int64), cj.astype(np.int64)]
+    boxes = plan.boxes.copy()
+    z = heights.reshape(-1)[plan.centre_cell]
     z = np.where(np.isnan(z), np.float32(fallback_ground_z_m), z)
     boxes[:, 2] = z + 0.5 * boxes[:, 5]
+    class_index = plan.class_index.copy()
     if min_points == 0:
         keep = np.ones(len(boxes), dtype=bool)
     else:
         table = point_count_integral(points, grid)
-        keep = footprint_counts(boxes, table, grid) >= min_points
+        keep = _span_counts(plan.spans, table) >= min_points
     return AnchorSet(boxes=boxes, class_index=class_index, keep=keep)
