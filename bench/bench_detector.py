@@ -1,14 +1,21 @@
 #!/usr/bin/env python
 """Detector speed on 2 CPU threads: training step, inference per stage, surface vs plane, export.
 
-Usage: ``.venv/bin/python bench/bench_detector.py [--steps 10] [--frames 9] [--no-export]``
+Usage: ``.venv/bin/python bench/bench_detector.py [--steps 10] [--frames 9] [--threads 2 1]
+[--no-export] [--default-malloc] [--out PATH]``
 
 Settings: the region, classes, anchor sizes and ground settings of configs/data/synthetic.yaml
 (360 degrees, 100 x 60 m at 0.2 m, Car / Pedestrian / Cyclist), the model of
 configs/model/cpu.yaml, seed 0, untrained (speed does not depend on the weights, except through
 the number of candidates entering the second stage's NMS, which the untrained model fills).
 Frames: the 9 full 360-degree KITTI object frames of ``../shared/data/kitti_object`` (110k to
-127k points), with their labels as GT for the training steps. ``torch.set_num_threads(2)``.
+127k points), with their labels as GT for the training steps.
+
+Threads: every figure is taken at ``torch.set_num_threads(2)`` (the target's setting) and again
+at 1 thread. On a machine whose 2 cores are shared with other jobs, 2 threads are several times
+slower than 1 (each parallel op waits for a descheduled thread), so the 1-thread figure is the
+better estimate of the per-core cost there. Allocator: glibc is tuned to keep freed memory
+(:func:`tune_malloc`; ``--default-malloc`` keeps the defaults).
 
 Timed:
 
@@ -335,6 +342,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-export", action="store_true", help="skip (d)")
     parser.add_argument("--default-malloc", action="store_true",
                         help="keep glibc's allocator defaults (see tune_malloc)")
+    parser.add_argument("--out", type=Path, default=RESULT, help="the JSON to write")
     args = parser.parse_args(argv)
 
     allocator = {"mallopt": "glibc defaults"} if args.default_malloc else tune_malloc()
@@ -355,10 +363,10 @@ def main(argv: list[str] | None = None) -> int:
                      "points_median": float(np.median([len(f[0]) for f in frames]))},
         "results": results,
     }
-    RESULT.parent.mkdir(parents=True, exist_ok=True)
-    RESULT.write_text(json.dumps(record, indent=2) + "\n")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(record, indent=2) + "\n")
     print(json.dumps({k: v["targets"] for k, v in results.items()}, indent=2))
-    print(f"wrote {RESULT}")
+    print(f"wrote {args.out}")
     return 0
 
 
