@@ -170,10 +170,17 @@ def _count_in_box(points: np.ndarray, box: np.ndarray, above_m: float) -> np.nda
 
 
 def test_cli_on_real_kitti_frames(tmp_path):
+    # A fresh interpreter, as a user runs it: only there does "torch was not imported" mean
+    # anything (the test session itself has imported torch long before).
+    import subprocess
+
     out = tmp_path / "report.json"
-    rc = load_pipeline().main(["--kitti-object", str(KITTI_OBJECT), "--out", str(out),
-                               "--frames", "2", "--repeats", "1", "--no-pin"])
-    assert rc == 0
+    done = subprocess.run(
+        [sys.executable, str(REPO_ROOT / "pipelines" / "bench_ground.py"), "--kitti-object",
+         str(KITTI_OBJECT), "--out", str(out), "--frames", "2", "--repeats", "1", "--no-pin"],
+        capture_output=True, text=True, timeout=300,
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
     report = json.loads(out.read_text())
     assert report["frames"] == 2
     assert set(report["methods"]) == {"ground_surface", "ransac_plane", "patchworkpp"}
