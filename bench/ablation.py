@@ -37,13 +37,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--out", type=Path, default=REPO / "runs" / "ablation")
     p.add_argument("--config", type=Path, default=CONFIG)
-    p.add_argument("--steps", type=int, default=None, help="default: the config's max_steps")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--train-drives", type=int, default=8)
-    p.add_argument("--train-frames", type=int, default=15)
-    p.add_argument("--heldout-drives", type=int, default=4)
-    p.add_argument("--heldout-frames", type=int, default=8)
-    p.add_argument("--workers", type=int, default=2)
+    chain.add_world_arguments(p, drives=8, frames=15, heldout_drives=4, heldout_frames=8)
     p.add_argument("--result", type=Path, default=RESULT)
     return p
 
@@ -73,33 +67,14 @@ def main(argv: list[str] | None = None) -> int:
     data = cfg["data"]
     classes = data["classes"]
     times = chain.StageTimes()
-    world = out / "world"
-    for name, drives, frames, seed in (
-        ("train", args.train_drives, args.train_frames, args.seed),
-        ("heldout", args.heldout_drives, args.heldout_frames, args.seed + 1000),
-    ):
-        if not (world / name).is_dir():
-            times.add("simulate", chain.run(chain.simulate_cmd(
-                world / name, drives=drives, frames=frames, seed=seed, workers=args.workers)))
-        times.add("build shards", chain.run(chain.build_cmd(
-            "synthetic", world / name, out / "shards" / name, workers=args.workers)))
-    train, heldout = out / "shards" / "train", out / "shards" / "heldout"
+    train, heldout, _ = chain.synthetic_world(args, out, times)
 
     results = {}
     for variant in VARIANTS:
         run_dir = out / variant
-        common = ["--config", args.config, f"--data.ground={variant}",
-                  f"--data.train_shards={chain.shard_glob(train)}", "--data.val_shards=null",
-                  f"--data.predict_shards={chain.shard_glob(heldout)}",
-                  f"--data.gt_database={train / 'gt_database.parquet'}",
-                  f"--trainer.default_root_dir={run_dir}", f"--seed_everything={args.seed}"]
-        steps = [] if args.steps is None else [f"--trainer.max_steps={args.steps}"]
-        times.add(f"train {variant}", chain.run(chain.python("train.py", "fit", *common, *steps)))
-        ckpt = chain.last_checkpoint(run_dir)
-        pred = run_dir / "predictions"
-        times.add(f"predict {variant}", chain.run(chain.python(
-            "train.py", "predict", *common, f"--ckpt_path={ckpt}",
-            f"--prediction_writer.output_dir={pred}")))
+        _, pred = chain.fit_and_predict(
+            args, config=args.config, ground=variant, train=train, heldout=heldout,
+            run_dir=run_dir, times=times, label=variant)
         frames = chain.load_eval_frames(heldout, pred, classes, data["x_range_m"],
                                         data["y_range_m"])
         metrics = chain.evaluate_frames(frames, classes)

@@ -106,6 +106,67 @@ def last_checkpoint(run_dir: Path) -> Path:
     return found[-1]
 
 
+def add_world_arguments(p, *, drives: int, frames: int, heldout_drives: int,
+                        heldout_frames: int) -> None:
+    """The synthetic world's size and seed, shared by the demo and the ablation."""
+    p.add_argument("--seed", type=int, default=0, help="training world and training seed; "
+                   "the held-out drives use seed + 1000")
+    p.add_argument("--train-drives", type=int, default=drives)
+    p.add_argument("--train-frames", type=int, default=frames)
+    p.add_argument("--heldout-drives", type=int, default=heldout_drives)
+    p.add_argument("--heldout-frames", type=int, default=heldout_frames)
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--steps", type=int, default=None, help="training steps (default: config)")
+
+
+def synthetic_world(args, out: Path, times: StageTimes) -> tuple[Path, Path, Path]:
+    """Simulate (once) and shard a hilly training world and held-out drives of another seed.
+
+    Returns the training shard set, the held-out shard set (with MCAP) and the held-out world.
+    """
+    world = out / "world"
+    for name, drives, frames, seed in (
+        ("train", args.train_drives, args.train_frames, args.seed),
+        ("heldout", args.heldout_drives, args.heldout_frames, args.seed + 1000),
+    ):
+        if not (world / name).is_dir():
+            times.add("simulate", run(simulate_cmd(
+                world / name, drives=drives, frames=frames, seed=seed, workers=args.workers)))
+        times.add("build shards", run(build_cmd(
+            "synthetic", world / name, out / "shards" / name, mcap=name == "heldout",
+            workers=args.workers)))
+    return out / "shards" / "train", out / "shards" / "heldout", world / "heldout"
+
+
+def fit_and_predict(
+    args, *, config: Path, ground: str, train: Path, heldout: Path, run_dir: Path,
+    times: StageTimes, label: str = "", extra: Sequence[str] = (),
+    predict_extra: Sequence[str] = (),
+) -> tuple[Path, Path]:
+    """``train.py fit`` on the training set, then ``train.py predict`` on the held-out set.
+
+    Returns the last checkpoint and the predictions folder (``run_dir/predictions``, rewritten).
+    """
+    import shutil
+
+    common = ["--config", config, *extra, f"--data.ground={ground}",
+              f"--data.train_shards={shard_glob(train)}", "--data.val_shards=null",
+              f"--data.predict_shards={shard_glob(heldout)}",
+              f"--data.gt_database={train / 'gt_database.parquet'}",
+              f"--trainer.default_root_dir={run_dir}", f"--seed_everything={args.seed}"]
+    steps = [] if args.steps is None else [f"--trainer.max_steps={args.steps}"]
+    suffix = f" {label}" if label else ""
+    times.add("train" + suffix, run(python("train.py", "fit", *common, *steps)))
+    ckpt = last_checkpoint(run_dir)
+    pred = run_dir / "predictions"
+    if pred.exists():
+        shutil.rmtree(pred)
+    times.add("predict" + suffix, run(python(
+        "train.py", "predict", *common, f"--ckpt_path={ckpt}",
+        f"--prediction_writer.output_dir={pred}", *predict_extra)))
+    return ckpt, pred
+
+
 def shard_glob(shard_set: Path) -> str:
     """The webdataset pattern of every tar of a shard set."""
     return str(shard_set / "shards" / "*.tar")

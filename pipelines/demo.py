@@ -52,13 +52,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--kitti-root", type=Path, default=None,
                    help="a KITTI object or raw folder instead of the synthetic world")
     p.add_argument("--config", type=Path, default=DEMO_CONFIG)
-    p.add_argument("--steps", type=int, default=None, help="training steps (default: config)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--train-drives", type=int, default=4)
-    p.add_argument("--train-frames", type=int, default=12)
-    p.add_argument("--heldout-drives", type=int, default=2)
-    p.add_argument("--heldout-frames", type=int, default=6)
-    p.add_argument("--workers", type=int, default=2)
+    chain.add_world_arguments(p, drives=4, frames=12, heldout_drives=2, heldout_frames=6)
     p.add_argument("--ground", choices=("surface", "plane"), default="surface")
     return p
 
@@ -68,20 +62,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def synthetic_data(args, times: chain.StageTimes) -> tuple[Path, Path, Path, str]:
     """Simulate and shard the synthetic world; returns (train set, held-out set, world, source)."""
-    world = args.out / "world"
-    for name, drives, frames, seed in (
-        ("train", args.train_drives, args.train_frames, args.seed),
-        ("heldout", args.heldout_drives, args.heldout_frames, args.seed + 1000),
-    ):
-        if not (world / name).is_dir():
-            times.add("simulate", chain.run(chain.simulate_cmd(
-                world / name, drives=drives, frames=frames, seed=seed, workers=args.workers)))
-    train, heldout = args.out / "shards" / "train", args.out / "shards" / "heldout"
-    times.add("build shards", chain.run(chain.build_cmd(
-        "synthetic", world / "train", train, workers=args.workers)))
-    times.add("build shards", chain.run(chain.build_cmd(
-        "synthetic", world / "heldout", heldout, mcap=True, workers=args.workers)))
-    return train, heldout, world / "heldout", "synthetic"
+    return (*chain.synthetic_world(args, args.out, times), "synthetic")
 
 
 def kitti_data(args, times: chain.StageTimes) -> tuple[Path, Path, Path, str]:
@@ -136,26 +117,16 @@ def kitti_data(args, times: chain.StageTimes) -> tuple[Path, Path, Path, str]:
 KITTI_OBJECT_REGION = ["--data.x_range_m=[0.0, 48.0]", "--data.y_range_m=[-24.0, 24.0]"]
 
 
-def train_and_predict(args, cfg: dict, train: Path, heldout: Path, times: chain.StageTimes,
+def train_and_predict(args, train: Path, heldout: Path, times: chain.StageTimes,
                       calib_dir: Path | None, source: str) -> Path:
-    run_dir = args.out / "train"
-    region = KITTI_OBJECT_REGION if source == "kitti-object" else []
-    common = ["--config", args.config, *region, f"--data.ground={args.ground}",
-              f"--data.train_shards={chain.shard_glob(train)}", "--data.val_shards=null",
-              f"--data.predict_shards={chain.shard_glob(heldout)}",
-              f"--data.gt_database={train / 'gt_database.parquet'}",
-              f"--trainer.default_root_dir={run_dir}", f"--seed_everything={args.seed}"]
-    steps = [] if args.steps is None else [f"--trainer.max_steps={args.steps}"]
-    times.add("train", chain.run(chain.python("train.py", "fit", *common, *steps)))
-    ckpt = chain.last_checkpoint(run_dir)
+    """Fit and predict; the checkpoint is copied to ``<out>/model.ckpt``."""
+    ckpt, pred = chain.fit_and_predict(
+        args, config=args.config, ground=args.ground, train=train, heldout=heldout,
+        run_dir=args.out / "train", times=times,
+        extra=KITTI_OBJECT_REGION if source == "kitti-object" else (),
+        predict_extra=[] if calib_dir is None else [f"--prediction_writer.calib_dir={calib_dir}"],
+    )
     shutil.copyfile(ckpt, args.out / "model.ckpt")
-    pred = args.out / "predictions"
-    if pred.exists():
-        shutil.rmtree(pred)
-    extra = [] if calib_dir is None else [f"--prediction_writer.calib_dir={calib_dir}"]
-    times.add("predict", chain.run(chain.python(
-        "train.py", "predict", *common, f"--ckpt_path={ckpt}",
-        f"--prediction_writer.output_dir={pred}", *extra)))
     return pred
 
 
@@ -332,7 +303,7 @@ def main(argv: list[str] | None = None) -> int:
     else:
         train, heldout, world, source = kitti_data(args, times)
         calib_dir = world / "training" / "calib" if source == "kitti-object" else None
-    pred = train_and_predict(args, cfg, train, heldout, times, calib_dir, source)
+    pred = train_and_predict(args, train, heldout, times, calib_dir, source)
     if source == "kitti-object":
         cfg["data"]["x_range_m"], cfg["data"]["y_range_m"] = [0.0, 48.0], [-24.0, 24.0]
 
