@@ -357,8 +357,7 @@ def segment_ground(
     surface : GroundSurface
     is_ground : ndarray of shape (N,), bool
     """
-    surface, labels = _estimate(points, grid, window_m, tolerance_m=tolerance_m)
-    return surface, labels
+    return _estimate(points, grid, window_m, tolerance_m=tolerance_m)
 
 
 def _estimate(points, grid, window_m, *, tolerance_m):

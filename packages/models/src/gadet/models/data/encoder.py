@@ -92,7 +92,11 @@ class FrameEncoder:
         The ground model: the paper's local ground surface (min-filtered height map, empty cells
         filled from the nearest valid cell), or one RANSAC plane (the baseline).
     window_m : float
-        The min-filter window of the ground surface, metres (ignored for the plane).
+        The min-filter window of the ground surface, metres (ignored for the plane). 3 m, wider
+        than segmentation's 1.9 m: from a car's centre cell the window must reach the road beside
+        the car (a 1.6 m wide car leaves only 0.15 m of a 1.9 m window), or the anchor would stand
+        on the car's own points. The price, on slopes, is a surface about grade x window / 2 below
+        the road (BENCHMARKS.md, "Ablation").
     anchor_stride_m : float
         Spacing of the anchor lattice, metres.
     min_points : int
