@@ -55,7 +55,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from gadet.geometry.anchors import anchor_lattice
+from gadet.geometry.anchors import anchor_lattice, footprint_spans
 from gadet.geometry.grid import BevGrid
 from gadet.geometry.ground import height_codes_scale
 from gadet.geometry.plane import DEFAULT_SENSOR_HEIGHT_M
@@ -181,20 +181,8 @@ class DetectorGraph(nn.Module):
         # anchors share few distinct centre rows and columns: the fill works on those only
         rows, row_of = np.unique(ci, return_inverse=True)
         cols, col_of = np.unique(cj, return_inverse=True)
-        # the footprint's integral-image spans (frame-independent), as footprint_counts
-        b = boxes.astype(np.float64)
-        c, s = np.abs(np.cos(b[:, 6])), np.abs(np.sin(b[:, 6]))
-        half_x = 0.5 * (b[:, 3] * c + b[:, 4] * s)
-        half_y = 0.5 * (b[:, 3] * s + b[:, 4] * c)
-
-        def span(centre, half, lo_m, n):
-            lo = np.ceil((centre - half - lo_m) / cs - 0.5 - 1e-9)
-            hi = np.floor((centre + half - lo_m) / cs - 0.5 + 1e-9) + 1
-            lo, hi = np.clip(lo, 0, n).astype(np.int64), np.clip(hi, 0, n).astype(np.int64)
-            return lo, np.maximum(hi, lo)
-
-        i0, i1 = span(b[:, 0], half_x, grid.x_min_m, n_x)
-        j0, j1 = span(b[:, 1], half_y, grid.y_min_m, n_y)
+        # the footprint's integral-image spans (frame-independent), as generate_anchors's
+        i0, i1, j0, j1 = footprint_spans(boxes, grid)
         # R: the farthest footprint cell from the centre cell, in cells (a kept anchor's nearest
         # valid cell is at most this far)
         reach = np.hypot(np.maximum(np.abs(i0 - ci), np.abs(i1 - 1 - ci)),
