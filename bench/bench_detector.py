@@ -50,6 +50,8 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 DATA = REPO.parent / "shared" / "data" / "kitti_object" / "training"
 RESULT = REPO / "bench" / "results" / "detector.json"
+#: Which points the anchor pruning counts (``--prune``): "all" (AVOD, the default) or "non_ground".
+PRUNE = "all"
 TRAIN_TARGET_S = 1.0
 INFER_TARGET_S = 0.25
 DATA_KEYS = (
@@ -97,13 +99,13 @@ def build(ground: str):
 
     data, model_cfg = settings()
     torch.manual_seed(0)
-    model = GroundAwareDetector(**data, ground=ground, **model_cfg)
+    model = GroundAwareDetector(**data, ground=ground, anchor_prune=PRUNE, **model_cfg)
     grid = BevGrid(*data["x_range_m"], *data["y_range_m"], *data["z_range_m"],
                    data["cell_size_m"])
     encoder = FrameEncoder(
         grid=grid, classes=data["classes"], anchor_sizes=data["anchor_sizes"], ground=ground,
         window_m=data["ground_window_m"], anchor_stride_m=data["anchor_stride_m"],
-        min_points=data["anchor_min_points"],
+        min_points=data["anchor_min_points"], prune=PRUNE,
     )
     return model, encoder
 
@@ -187,6 +189,8 @@ class _Variant:
             return out
 
         def anchors_of(pts, ground_model):
+            if enc.prune == "non_ground":
+                pts = pts[~ground_model.is_ground(pts)]
             return generate_anchors(pts, enc.grid, ground_model, enc.anchor_sizes,
                                     stride_m=enc.anchor_stride_m, min_points=enc.min_points)
 
@@ -207,7 +211,8 @@ class _Variant:
             t0 = clock()
             lin, inside, h_point, h_centre = timed(st, "ground", graph.ground_heights, tensor)
             bev = timed(st, "bev", graph.bev_input, tensor, lin, inside, h_point)
-            anchors, keep = timed(st, "anchors", graph.anchors, lin, h_centre)
+            counted = timed(st, "prune", graph.counted_cells, tensor, lin, h_point)
+            anchors, keep = timed(st, "anchors", graph.anchors, counted, h_centre)
             features = timed(st, "encoder", graph.detector.encoder, bev[None])
             proposals = timed(st, "rpn", graph.propose, features, anchors, keep)
             raw = timed(st, "stage2", graph.refine, features, proposals)
@@ -342,8 +347,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-export", action="store_true", help="skip (d)")
     parser.add_argument("--default-malloc", action="store_true",
                         help="keep glibc's allocator defaults (see tune_malloc)")
+    parser.add_argument("--prune", choices=("all", "non_ground"), default="all",
+                        help="which points the anchor pruning counts")
     parser.add_argument("--out", type=Path, default=RESULT, help="the JSON to write")
     args = parser.parse_args(argv)
+    global PRUNE
+    PRUNE = args.prune
 
     allocator = {"mallopt": "glibc defaults"} if args.default_malloc else tune_malloc()
     started = dt.datetime.now(dt.UTC).isoformat(timespec="seconds")
@@ -359,6 +368,7 @@ def main(argv: list[str] | None = None) -> int:
                                                                 else argv),
         "machine": info,
         "settings": {"data": "configs/data/synthetic.yaml", "model": "configs/model/cpu.yaml",
+                     "anchor_prune": PRUNE,
                      "frames": f"{len(frames)} KITTI object frames, 360 degrees",
                      "points_median": float(np.median([len(f[0]) for f in frames]))},
         "results": results,

@@ -176,3 +176,26 @@ def test_inputs_are_checked():
         graph.detect(torch.zeros(10, 3))
     with pytest.raises(ValueError, match="16 points"):
         export_detector(graph, torch.zeros(3, 4), "unused.pt2")
+
+
+def test_non_ground_pruning_matches_the_pipeline_and_drops_bare_road():
+    """prune="non_ground": the graph keeps exactly the anchors FrameEncoder keeps, and those are
+    the anchors whose footprint holds a point above the ground (the cars), not bare road."""
+    pts, boxes = frame(0)
+    graph = DetectorGraph.from_lightning(detector("surface"), prune="non_ground")
+    enc = FrameEncoder(grid=GRID, classes=["Car"], anchor_sizes={"Car": CAR}, ground="surface",
+                       window_m=2.0, prune="non_ground")
+    ref = enc.encode(pts, boxes, ["Car"] * len(boxes))
+    every = encoder("surface").encode(pts, boxes, ["Car"] * len(boxes))
+    with torch.no_grad():
+        _, anchors, keep = graph.encode(torch.from_numpy(pts))
+    np.testing.assert_array_equal(keep.numpy(), ref.anchor_valid)
+    # fewer anchors than counting every point, and every kept one is a kept one of "all"
+    assert 0 < ref.anchor_valid.sum() < every.anchor_valid.sum()
+    assert not (ref.anchor_valid & ~every.anchor_valid).any()
+    # each car's centre anchors survive (their footprint holds the car's points)
+    for b in boxes:
+        near = np.hypot(ref.anchors[:, 0] - b[0], ref.anchors[:, 1] - b[1]) < 0.5
+        assert ref.anchor_valid[near].any()
+    with pytest.raises(ValueError, match="prune must be"):
+        FrameEncoder(grid=GRID, classes=["Car"], anchor_sizes={"Car": CAR}, prune="some")

@@ -43,6 +43,7 @@ LINKED_DATA_ARGUMENTS = (
     "ground_window_m",
     "anchor_stride_m",
     "anchor_min_points",
+    "anchor_prune",
 )
 
 

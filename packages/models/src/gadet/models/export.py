@@ -57,7 +57,7 @@ from torch import nn
 
 from gadet.geometry.anchors import anchor_lattice, footprint_spans
 from gadet.geometry.grid import BevGrid
-from gadet.geometry.ground import height_codes_scale
+from gadet.geometry.ground import DEFAULT_TOLERANCE_M, height_codes_scale
 from gadet.geometry.plane import DEFAULT_SENSOR_HEIGHT_M
 from gadet.models import ops
 from gadet.models.detector import Detections, TwoStageDetector
@@ -125,6 +125,9 @@ class DetectorGraph(nn.Module):
     anchor_stride_m : float
     min_points : int
         An anchor is kept when its axis-aligned footprint holds at least this many points.
+    prune : {"all", "non_ground"}
+        Which points count: all, or those above the ground model + the ground tolerance (as
+        ``FrameEncoder(prune=...)``).
     n_slices, slice_min_m, slice_max_m : int, float, float
         The BEV height slices above the ground.
     plane_iterations, plane_threshold_m, plane_max_tilt_rad, plane_max_score_points :
@@ -144,6 +147,7 @@ class DetectorGraph(nn.Module):
         window_m: float = 3.0,
         anchor_stride_m: float = 0.5,
         min_points: int = 1,
+        prune: Literal["all", "non_ground"] = "all",
         n_slices: int = 5,
         slice_min_m: float = -0.2,
         slice_max_m: float = 2.3,
@@ -156,6 +160,8 @@ class DetectorGraph(nn.Module):
         super().__init__()
         if ground not in ("surface", "plane"):
             raise ValueError(f"DetectorGraph: ground must be 'surface' or 'plane', got {ground!r}")
+        if prune not in ("all", "non_ground"):
+            raise ValueError(f"DetectorGraph: prune must be 'all' or 'non_ground', got {prune!r}")
         if min_points < 0 or n_slices < 1 or not slice_max_m > slice_min_m:
             raise ValueError(
                 "DetectorGraph: need min_points >= 0, n_slices >= 1, slice_max_m > slice_min_m; "
@@ -166,6 +172,7 @@ class DetectorGraph(nn.Module):
         self.ground = ground
         self.window_m = float(window_m)
         self.min_points = int(min_points)
+        self.prune = prune
         self.n_slices = int(n_slices)
         self.slice_min_m = float(slice_min_m)
         self.slice_thickness_m = (float(slice_max_m) - float(slice_min_m)) / n_slices
@@ -223,7 +230,7 @@ class DetectorGraph(nn.Module):
         kwargs = dict(
             grid=grid, anchor_sizes=sizes, ground=hp.ground, window_m=hp.ground_window_m,
             anchor_stride_m=hp.anchor_stride_m, min_points=hp.anchor_min_points,
-            n_slices=hp.n_slices, seed=hp.seed,
+            prune=hp.get("anchor_prune", "all"), n_slices=hp.n_slices, seed=hp.seed,
         )
         kwargs.update(settings)
         return cls(model.model, **kwargs)
@@ -374,12 +381,25 @@ class DetectorGraph(nn.Module):
             [heights[:spare].view(self.n_slices, n_x, n_y), density.view(1, n_x, n_y)]
         )
 
+    def counted_cells(
+        self, points: torch.Tensor, lin: torch.Tensor, h_point: torch.Tensor
+    ) -> torch.Tensor:
+        """The cells of the points the pruning counts (``X * Y`` for the others), (N,)."""
+        if self.prune == "all":
+            return lin
+        n_cells = self.grid.shape[0] * self.grid.shape[1]
+        ground = points[:, 2].to(torch.float32) <= h_point + torch.tensor(
+            np.float32(DEFAULT_TOLERANCE_M)
+        )
+        return torch.where(ground, torch.full_like(lin, n_cells), lin)
+
     def anchors(
         self, lin: torch.Tensor, h_centre: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Stage "anchors": z from the ground at the centre cell, pruning by an integral image.
 
-        Returns anchors (A, 7) and their keep mask (A,).
+        ``lin`` holds the cells of the points that count (:meth:`counted_cells`). Returns
+        anchors (A, 7) and their keep mask (A,).
         """
         n_x, n_y = self.grid.shape
         n_cells = n_x * n_y
@@ -401,7 +421,7 @@ class DetectorGraph(nn.Module):
         """BEV input (C, X, Y), anchors (A, 7) and their keep mask (A,) of one frame."""
         lin, inside, h_point, h_centre = self.ground_heights(points)
         bev = self.bev_input(points, lin, inside, h_point)
-        anchors, keep = self.anchors(lin, h_centre)
+        anchors, keep = self.anchors(self.counted_cells(points, lin, h_point), h_centre)
         return bev, anchors, keep
 
     # -- 4. the detector -----------------------------------------------------------------------

@@ -63,6 +63,8 @@ class GroundAwareDetector(L.LightningModule):
         The ground model of the data (linked); recorded for the export graph.
     ground_window_m, anchor_stride_m, anchor_min_points :
         Ground surface window, anchor spacing and pruning threshold (linked; used by the export).
+    anchor_prune : {"all", "non_ground"}
+        Which points the pruning counts (linked; used by the export).
     n_slices : int
         BEV height slices; the input has ``n_slices + 1`` channels.
     encoder_widths, encoder_convs_per_stage, feature_channels, feature_stride :
@@ -99,6 +101,7 @@ class GroundAwareDetector(L.LightningModule):
         ground_window_m: float = 2.0,
         anchor_stride_m: float = 0.5,
         anchor_min_points: int = 1,
+        anchor_prune: Literal["all", "non_ground"] = "all",
         n_slices: int = 5,
         encoder_widths: list[int] = [32, 64, 128, 256],  # noqa: B006
         encoder_convs_per_stage: int = 2,

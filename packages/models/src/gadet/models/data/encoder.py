@@ -101,6 +101,9 @@ class FrameEncoder:
         Spacing of the anchor lattice, metres.
     min_points : int
         An anchor is valid when its footprint holds at least this many points.
+    prune : {"all", "non_ground"}
+        Which points those are: all (AVOD), or only those the ground model does not call ground
+        (``is_ground`` at its default tolerance).
     n_slices, slice_min_m, slice_max_m : int, float, float
         The BEV height slices, measured above the ground model.
     plane_iterations, plane_threshold_m : int, float
@@ -125,6 +128,7 @@ class FrameEncoder:
         window_m: float = 3.0,
         anchor_stride_m: float = 0.5,
         min_points: int = 1,
+        prune: Literal["all", "non_ground"] = "all",
         n_slices: int = 5,
         slice_min_m: float = -0.2,
         slice_max_m: float = 2.3,
@@ -162,6 +166,9 @@ class FrameEncoder:
         self.window_m = float(window_m)
         self.anchor_stride_m = float(anchor_stride_m)
         self.min_points = int(min_points)
+        if prune not in ("all", "non_ground"):
+            raise ValueError(f"FrameEncoder: prune must be 'all' or 'non_ground', got {prune!r}")
+        self.prune = prune
         self.n_slices = int(n_slices)
         self.slice_min_m = float(slice_min_m)
         self.slice_max_m = float(slice_max_m)
@@ -300,8 +307,9 @@ class FrameEncoder:
             pts, self.grid, model, slice_min_m=self.slice_min_m, slice_max_m=self.slice_max_m,
             n_slices=self.n_slices,
         )
+        counted = pts if self.prune == "all" else pts[~model.is_ground(pts)]
         anchor_set = generate_anchors(
-            pts, self.grid, model, self.anchor_sizes, stride_m=self.anchor_stride_m,
+            counted, self.grid, model, self.anchor_sizes, stride_m=self.anchor_stride_m,
             min_points=self.min_points,
         )
         anchors = np.array(anchor_set.boxes, dtype=np.float32, copy=True)
