@@ -45,3 +45,17 @@ def test_plot_detections_writes_a_png_and_checks_scores(tmp_path):
     assert empty.is_file()
     with pytest.raises(ValueError, match="1 boxes but"):
         plot_detections(points, gt, gt, [0.5, 0.6], tmp_path / "f.png", extent=EXTENT)
+
+
+def test_plot_ground_bev_writes_both_panels(tmp_path):
+    from gadet.datasets.plots import plot_ground_bev
+
+    rng = np.random.default_rng(1)
+    ground = np.column_stack([rng.uniform(0, 40, (4000, 2)) - [0, 20],
+                              np.full(4000, -1.7), np.zeros(4000)])
+    box = np.array([[10.0, 0.0, -0.92, 3.9, 1.6, 1.56, 0.0]])
+    car = np.column_stack([rng.uniform([8.2, -0.7, -1.5], [11.8, 0.7, -0.2], (200, 3)),
+                           np.zeros(200)])
+    out = plot_ground_bev(np.concatenate([ground, car]).astype(np.float32), tmp_path / "g.png",
+                          boxes=box, dpi=40)
+    assert png_size(out)[0] == 11 * 40  # two panels side by side, 11 in wide

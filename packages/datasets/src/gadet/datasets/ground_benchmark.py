@@ -38,6 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from gadet.datasets.frame import Frame
+from gadet.datasets.plots import plot_ground_bev  # re-exported: the benchmark's picture
 from gadet.datasets.semantickitti import GROUND_CLASSES, is_ground_label
 from gadet.geometry.boxes import points_in_boxes
 from gadet.geometry.grid import BevGrid
@@ -655,76 +656,3 @@ def _score(frame: Frame, points: np.ndarray, labels: dict[str, np.ndarray],
             if flat_fov is not None:
                 t.flat_fov_points += int(np.count_nonzero(flat_fov))
                 t.flat_fov_called += int(np.count_nonzero(flat_fov & pred))
-
-
-# ----------------------------------------------------------------------------- the picture
-
-
-def plot_ground_bev(
-    points: np.ndarray,
-    path: str | PathLike,
-    *,
-    window_m: float = DEFAULT_WINDOW_M,
-    tolerance_m: float = DEFAULT_TOLERANCE_M,
-    boxes: np.ndarray | None = None,
-    extent_xy_m: tuple[float, float, float, float] = (-10.0, 50.0, -25.0, 25.0),
-    title: str | None = None,
-    dpi: int = 80,
-) -> None:
-    """Save a BEV PNG of one frame: the ground surface's height, ground and non-ground points.
-
-    Parameters
-    ----------
-    points : ndarray of shape (N, >=3)
-    path : str or PathLike
-    window_m, tolerance_m : float
-        Of :func:`~gadet.geometry.ground.segment_ground`.
-    boxes : ndarray of shape (M, 7), optional
-        Drawn as outlines.
-    extent_xy_m : (x_min, x_max, y_min, y_max)
-        The view, metres.
-    title : str, optional
-    dpi : int
-    """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from gadet.geometry.boxes import corners_bev
-
-    p = np.ascontiguousarray(points, dtype=np.float32)
-    surface, is_ground = segment_ground(p, window_m=window_m, tolerance_m=tolerance_m)
-    g = surface.grid
-    x0, x1, y0, y1 = extent_xy_m
-    view = (p[:, 0] >= x0) & (p[:, 0] < x1) & (p[:, 1] >= y0) & (p[:, 1] < y1)
-    heights = surface.height[surface.valid]
-    lo, hi = np.percentile(heights, [2, 98]) if len(heights) else (-2.0, 0.0)
-    fig, (ax_s, ax_p) = plt.subplots(1, 2, figsize=(11, 5.2), sharex=True, sharey=True)
-    # height[i, j] has x along i: transpose so that x runs right and y up
-    image = ax_s.imshow(surface.height.T, origin="lower", cmap="viridis", vmin=lo, vmax=hi,
-                        extent=(g.x_min_m, g.x_max_m, g.y_min_m, g.y_max_m),
-                        interpolation="nearest")
-    fig.colorbar(image, ax=ax_s, shrink=0.75, label="ground height (m, lidar frame)")
-    ax_s.set_title(f"ground surface ({window_m} m min-filter window; empty cells blank)",
-                   fontsize=9)
-    for mask, colour, label in ((view & is_ground, "#7a7a7a", "ground"),
-                                (view & ~is_ground, "#e8213b", "non-ground")):
-        ax_p.scatter(p[mask, 0], p[mask, 1], s=0.25, c=colour, linewidths=0, rasterized=True,
-                     label=f"{label} ({np.count_nonzero(mask):,} points)")
-    ax_p.legend(loc="upper right", fontsize=7, markerscale=12, framealpha=0.9)
-    ax_p.set_title(f"points: ground when z <= surface + {tolerance_m} m", fontsize=9)
-    for ax in (ax_s, ax_p):
-        if boxes is not None and len(boxes):
-            for c in corners_bev(boxes):
-                ax.plot(*np.vstack([c, c[:1]]).T, color="k", lw=0.8)
-        ax.set_xlim(x0, x1)
-        ax.set_ylim(y0, y1)
-        ax.set_aspect("equal")
-        ax.set_xlabel("x (m)")
-    ax_s.set_ylabel("y (m)")
-    if title:
-        fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=dpi, metadata={"Software": None})
-    plt.close(fig)

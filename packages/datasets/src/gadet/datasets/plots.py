@@ -1,4 +1,4 @@
-"""Bird's-eye-view pictures of anchors and detections (matplotlib, Agg; no screen needed).
+"""Bird's-eye-view pictures: the ground surface, anchors, detections (matplotlib, Agg).
 
 Each function writes one PNG and returns its path. They take plain arrays in the lidar frame
 (DESIGN.md's box convention ``[x, y, z, l, w, h, yaw]``), so they work on any source: synthetic
@@ -13,8 +13,9 @@ from pathlib import Path
 import numpy as np
 
 from gadet.geometry.boxes import corners_bev
+from gadet.geometry.ground import DEFAULT_TOLERANCE_M, DEFAULT_WINDOW_M, segment_ground
 
-__all__ = ["plot_anchors", "plot_detections"]
+__all__ = ["plot_anchors", "plot_detections", "plot_ground_bev"]
 
 
 def _pyplot():
@@ -166,3 +167,63 @@ def plot_detections(
     if len(gt_boxes) or len(pred_boxes):
         ax.legend(loc="upper right", fontsize=7, framealpha=0.85)
     return _finish(fig, ax, extent, path, title, dpi)
+
+
+def plot_ground_bev(
+    points: np.ndarray,
+    path: str | PathLike,
+    *,
+    window_m: float | None = None,
+    tolerance_m: float | None = None,
+    boxes: np.ndarray | None = None,
+    extent_xy_m: tuple[float, float, float, float] = (-10.0, 50.0, -25.0, 25.0),
+    title: str | None = None,
+    dpi: int = 80,
+) -> Path:
+    """One frame's ground surface (height map) beside its ground and non-ground points.
+
+    Parameters
+    ----------
+    points : ndarray of shape (N, >=3)
+    path : str or PathLike
+    window_m, tolerance_m : float, optional
+        Of :func:`~gadet.geometry.ground.segment_ground` (default: its defaults).
+    boxes : ndarray of shape (M, 7), optional
+        Drawn as outlines.
+    extent_xy_m : (x_min, x_max, y_min, y_max)
+        The view, metres.
+    title : str, optional
+    dpi : int
+
+    Returns
+    -------
+    Path
+    """
+    window_m = DEFAULT_WINDOW_M if window_m is None else window_m
+    tolerance_m = DEFAULT_TOLERANCE_M if tolerance_m is None else tolerance_m
+    p = np.ascontiguousarray(points, dtype=np.float32)
+    surface, is_ground = segment_ground(p, window_m=window_m, tolerance_m=tolerance_m)
+    g = surface.grid
+    x0, x1, y0, y1 = extent_xy_m
+    view = (p[:, 0] >= x0) & (p[:, 0] < x1) & (p[:, 1] >= y0) & (p[:, 1] < y1)
+    heights = surface.height[surface.valid]
+    lo, hi = np.percentile(heights, [2, 98]) if len(heights) else (-2.0, 0.0)
+    plt = _pyplot()
+    fig, (ax_s, ax_p) = plt.subplots(1, 2, figsize=(11, 5.2), sharex=True, sharey=True)
+    # height[i, j] has x along i: transpose so that x runs right and y up
+    image = ax_s.imshow(surface.height.T, origin="lower", cmap="viridis", vmin=lo, vmax=hi,
+                        extent=(g.x_min_m, g.x_max_m, g.y_min_m, g.y_max_m),
+                        interpolation="nearest")
+    fig.colorbar(image, ax=ax_s, shrink=0.75, label="ground height (m, lidar frame)")
+    ax_s.set_title(f"ground surface ({window_m} m min-filter window; empty cells blank)",
+                   fontsize=9)
+    for mask, colour, label in ((view & is_ground, "#7a7a7a", "ground"),
+                                (view & ~is_ground, "#e8213b", "non-ground")):
+        ax_p.scatter(p[mask, 0], p[mask, 1], s=0.25, c=colour, linewidths=0, rasterized=True,
+                     label=f"{label} ({np.count_nonzero(mask):,} points)")
+    ax_p.legend(loc="upper right", fontsize=7, markerscale=12, framealpha=0.9)
+    ax_p.set_title(f"points: ground when z <= surface + {tolerance_m} m", fontsize=9)
+    if boxes is not None and len(boxes):
+        for ax in (ax_s, ax_p):
+            _draw_boxes(ax, boxes, "k", lw=0.8)
+    return _finish(fig, (ax_s, ax_p), ((x0, x1), (y0, y1)), path, title, dpi)
