@@ -10,6 +10,7 @@ data:
   y_range_m: [-16.0, 16.0]
   cell_size_m: 0.2
   ground: surface
+  anchor_prune: all  # as recorded in bench/results/ablation.json (AVOD's pruning)
   batch_size: 1
   num_workers: 1
   epoch_length: 100

@@ -12,6 +12,9 @@ data:
   y_range_m: [-16.0, 16.0]
   cell_size_m: 0.2
   ground: surface
+  # prune anchors on non-ground points only: 2.4x fewer anchors for the RPN on 360-degree
+  # frames, faster steps, and higher AP in the same 500 steps (BENCHMARKS.md, make demo)
+  anchor_prune: non_ground
   batch_size: 1
   num_workers: 1
   epoch_length: 50
