@@ -185,7 +185,7 @@ def pictures(args, cfg: dict, frames: list, pred_frames: list, times: chain.Stag
     dm = ShardDataModule(
         classes=data["classes"], anchor_sizes=data["anchor_sizes"], x_range_m=data["x_range_m"],
         y_range_m=data["y_range_m"], cell_size_m=data["cell_size_m"], ground=args.ground,
-        augment=False, num_workers=0,
+        anchor_prune=data.get("anchor_prune", "all"), augment=False, num_workers=0,
     )
     enc: FrameEncoder = dm.encoder
     grid = enc.grid
@@ -195,11 +195,12 @@ def pictures(args, cfg: dict, frames: list, pred_frames: list, times: chain.Stag
     frame = frames[0]
     pts = enc.crop_points(frame.points)
     ground = enc.ground_model(pts)
-    anchors = generate_anchors(pts, grid, ground, enc.anchor_sizes,
+    counted = pts if enc.prune == "all" else pts[~ground.is_ground(pts)]
+    anchors = generate_anchors(counted, grid, ground, enc.anchor_sizes,
                                stride_m=enc.anchor_stride_m, min_points=enc.min_points)
     written.append(plot_anchors(pts, anchors.boxes, anchors.keep, out / "anchors_pruning.png",
-                                extent=extent, title=f"ground-aware anchors, {frame.drive} "
-                                f"frame {frame.frame_id}"))
+                                extent=extent, title=f"ground-aware anchors ({enc.prune} points "
+                                f"counted), {frame.drive} frame {frame.frame_id}"))
     wanted = {c.lower() for c in data["classes"]}
     for k, f in enumerate(pred_frames[: min(2, len(pred_frames))]):
         gt = np.array([n.lower() in wanted for n in f.gt_names], bool)

@@ -110,7 +110,7 @@ def plot_anchors(
                              layout="constrained")
     vmin, vmax = np.percentile(bottom, [2, 98]) if len(bottom) else (0.0, 1.0)
     panels = ((axes[0], np.ones(len(centres), bool), len(keep), "before pruning"),
-              (axes[1], kept_any, int(keep.sum()), "after pruning (footprint holds a point)"))
+              (axes[1], kept_any, int(keep.sum()), "after integral-image pruning"))
     for ax, mask, n_anchors, name in panels:
         _points(ax, points, extent, size=0.1)
         sc = ax.scatter(centres[mask, 0], centres[mask, 1], c=bottom[mask], s=1.0, cmap="viridis",
