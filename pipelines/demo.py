@@ -32,6 +32,7 @@ The demo is sized to finish within about 10 minutes on 2 cores; ``--steps`` trad
 from __future__ import annotations
 
 import argparse
+import json
 import shutil
 import sys
 import time
@@ -112,9 +113,17 @@ def kitti_data(args, times: chain.StageTimes) -> tuple[Path, Path, Path, str]:
 # -- train, predict, evaluate ----------------------------------------------------------------------
 
 
-#: KITTI object labels cover only the camera's view: its demo region is the front, at the same
-#: cell count as the synthetic demo's 80 x 32 m.
-KITTI_OBJECT_REGION = ["--data.x_range_m=[0.0, 48.0]", "--data.y_range_m=[-24.0, 24.0]"]
+#: KITTI object labels cover only the camera's view: its demo region is the front, at about the
+#: cell count of the synthetic demo's 80 x 32 m. (x range, y range), metres.
+KITTI_OBJECT_REGION_M = ([0.0, 48.0], [-24.0, 24.0])
+
+
+def region_overrides(source: str) -> list[str]:
+    """The CLI overrides of the data region for ``source`` (none but for KITTI object)."""
+    if source != "kitti-object":
+        return []
+    (x0, x1), (y0, y1) = KITTI_OBJECT_REGION_M
+    return [f"--data.x_range_m=[{x0}, {x1}]", f"--data.y_range_m=[{y0}, {y1}]"]
 
 
 def train_and_predict(args, train: Path, heldout: Path, times: chain.StageTimes,
@@ -123,7 +132,7 @@ def train_and_predict(args, train: Path, heldout: Path, times: chain.StageTimes,
     ckpt, pred = chain.fit_and_predict(
         args, config=args.config, ground=args.ground, train=train, heldout=heldout,
         run_dir=args.out / "train", times=times,
-        extra=KITTI_OBJECT_REGION if source == "kitti-object" else (),
+        extra=region_overrides(source),
         predict_extra=[] if calib_dir is None else [f"--prediction_writer.calib_dir={calib_dir}"],
     )
     shutil.copyfile(ckpt, args.out / "model.ckpt")
@@ -154,18 +163,13 @@ GROUND_FRAMES = 50
 
 
 def ground_benchmark(args, world: Path, source: str, times: chain.StageTimes) -> dict | None:
-    """The ground benchmark on the held-out data (None where its pipeline is not there)."""
-    script = chain.PIPELINES / "bench_ground.py"
-    if not script.is_file():
-        return None
+    """The ground benchmark on the held-out data (None for KITTI raw, which it does not read)."""
     flag = {"synthetic": "--synthetic", "kitti-object": "--kitti-object"}.get(source)
     if flag is None:
         return None
     out = args.out / "ground" / "report.json"
     times.add("ground benchmark", chain.run(chain.python(
         "bench_ground.py", flag, world, "--out", out, "--frames", GROUND_FRAMES)))
-    import json
-
     return json.loads(out.read_text())
 
 
@@ -217,7 +221,7 @@ def pictures(args, cfg: dict, frames: list, pred_frames: list, times: chain.Stag
 
 def ground_table(report: dict | None) -> str:
     if report is None:
-        return "_The ground benchmark did not run (no pipelines/bench_ground.py here)._"
+        return "_The ground benchmark does not read KITTI raw folders (no per-point labels)._"
     keys = ["ms_per_frame_median", "precision", "recall", "f1", "leak", "flat_recall"]
     rows = ["| method | " + " | ".join(keys) + " |", "|---|" + "---:|" * len(keys)]
     for name, m in report.get("methods", {}).items():
@@ -306,7 +310,7 @@ def main(argv: list[str] | None = None) -> int:
         calib_dir = world / "training" / "calib" if source == "kitti-object" else None
     pred = train_and_predict(args, train, heldout, times, calib_dir, source)
     if source == "kitti-object":
-        cfg["data"]["x_range_m"], cfg["data"]["y_range_m"] = [0.0, 48.0], [-24.0, 24.0]
+        cfg["data"]["x_range_m"], cfg["data"]["y_range_m"] = KITTI_OBJECT_REGION_M
 
     t0 = time.perf_counter()
     from gadet.datasets.evaluation import plot_pr_curves
