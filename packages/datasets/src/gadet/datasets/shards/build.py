@@ -29,6 +29,7 @@ import shutil
 import threading
 import zlib
 from collections.abc import Callable, Iterable, Sequence
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -381,45 +382,43 @@ def _run_parallel(
     last_shard = {u.drive: k for k, u in enumerate(shard_units)}
     tees: dict[str, _McapTee] = {}
     _POOL_SOURCE = source
+    # concurrent.futures rather than multiprocessing.Pool: when a task fails, Pool.terminate can
+    # wait forever on a queue lock that a worker holds (seen here once in a clean-clone CI run);
+    # the executor cancels what has not started and joins the rest.
+    pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork"))
     try:
-        ctx = multiprocessing.get_context("fork")
-        with ctx.Pool(workers) as pool:
-            mcaps = [
-                pool.apply_async(_pool_mcap, ((u, out_dir),))
-                for u in mcap_units
-                if u.drive not in teed
-            ]
-            streams = {}
+        mcaps = [pool.submit(_pool_mcap, (u, out_dir)) for u in mcap_units if u.drive not in teed]
+        streams = {}
 
-            def start(k: int) -> None:
-                if k < len(shard_units):
-                    u = shard_units[k]
-                    keep = u.drive in teed
-                    tasks = [(u, fid, keep) for fid in u.frame_ids]
-                    streams[k] = pool.imap(_pool_prepare, tasks)
+        def start(k: int) -> None:
+            if k < len(shard_units):
+                u = shard_units[k]
+                keep = u.drive in teed
+                streams[k] = pool.map(_pool_prepare, [(u, fid, keep) for fid in u.frame_ids])
 
-            def teed_stream(unit: ShardUnit, stream: Iterable[PreparedFrame]):
-                tee = tees.get(unit.drive)
-                if tee is None and unit.drive in teed:
-                    tee = tees[unit.drive] = _McapTee(teed[unit.drive], out_dir)
-                for p in stream:
-                    if tee is not None:
-                        tee.put(p.frame)
-                    yield p
+        def teed_stream(unit: ShardUnit, stream: Iterable[PreparedFrame]):
+            tee = tees.get(unit.drive)
+            if tee is None and unit.drive in teed:
+                tee = tees[unit.drive] = _McapTee(teed[unit.drive], out_dir)
+            for p in stream:
+                if tee is not None:
+                    tee.put(p.frame)
+                yield p
 
-            start(0)
-            start(1)
-            for k, unit in enumerate(shard_units):
-                entries = run_shard_unit(
-                    source, unit, out_dir, prepared=teed_stream(unit, streams.pop(k))
-                )
-                start(k + 2)
-                done(len(unit.frame_ids), entries)
-                if last_shard[unit.drive] == k and unit.drive in tees:
-                    done(0, tees.pop(unit.drive).close())
-            for result in mcaps:
-                done(*result.get())
+        start(0)
+        start(1)
+        for k, unit in enumerate(shard_units):
+            entries = run_shard_unit(
+                source, unit, out_dir, prepared=teed_stream(unit, streams.pop(k))
+            )
+            start(k + 2)
+            done(len(unit.frame_ids), entries)
+            if last_shard[unit.drive] == k and unit.drive in tees:
+                done(0, tees.pop(unit.drive).close())
+        for result in mcaps:
+            done(*result.result())
     finally:
+        pool.shutdown(wait=True, cancel_futures=True)
         _POOL_SOURCE = None
         for tee in tees.values():  # a failed build: drop the unfinished MCAP files
             try:
