@@ -16,7 +16,7 @@ $(STAMP): packages/geometry/pyproject.toml packages/datasets/pyproject.toml pack
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet $(TORCH_PIN) "lightning>=2.2" "jsonargparse[signatures]>=4.27" \
-		-e packages/geometry -e packages/datasets -e packages/models \
+		-e 'packages/geometry[fast]' -e packages/datasets -e packages/models \
 		pytest ruff pandas
 	touch $(STAMP)
 

@@ -240,12 +240,17 @@ def _markdown(report: dict) -> str:
                 f"{pct(m['flat_recall_camera_fov'])} |")
         lines.append("")
     ref = report["kitti_object"]["reference"]
-    nv, gs = ref["naive_numpy_scipy"], ref["ground_surface"]
+    nv, gs, gn = ref["naive_numpy_scipy"], ref["ground_surface"], ref["ground_surface_numpy"]
+    kernels = "numba kernels" if report["machine"]["numba_kernels"] else "numpy code"
     lines += ["Naive numpy/scipy surface on the same frames, calls interleaved with the surface's: "
               f"{nv['ms_per_frame_median']:.2f} ms/frame "
               f"({nv['cpu_ms_per_frame_median']:.2f} CPU); "
-              f"surface {gs['ms_per_frame_median']:.2f} ms/frame "
-              f"({gs['cpu_ms_per_frame_median']:.2f} CPU), "
+              f"surface ({kernels}) {gs['ms_per_frame_median']:.2f} ms/frame "
+              f"({gs['cpu_ms_per_frame_median']:.2f} CPU, "
+              f"{nv['ms_per_frame_median'] / gs['ms_per_frame_median']:.1f}x faster than naive); "
+              f"surface without numba {gn['ms_per_frame_median']:.2f} ms/frame "
+              f"({gn['cpu_ms_per_frame_median']:.2f} CPU); "
+              f"surface ({kernels}) "
               f"{gs['minor_page_faults_per_call']:.0f} minor page faults per call; labels agree "
               f"on >= {100 * ref['naive_label_agreement_min']:.3f} % of the points.", "",
               "## Targets", "", "| target | value | bound | met |",
@@ -284,7 +289,13 @@ def main(argv: list[str] | None = None) -> dict:
         pin_one_core,
     )
     from gadet.datasets.synthetic.dataset import simulate_dataset
-    from gadet.geometry.ground import DEFAULT_TOLERANCE_M, DEFAULT_WINDOW_M, segment_ground
+    from gadet.geometry._jit import numba_enabled
+    from gadet.geometry.ground import (
+        DEFAULT_TOLERANCE_M,
+        DEFAULT_WINDOW_M,
+        _estimate,
+        segment_ground,
+    )
 
     loadavg_before = [round(x, 2) for x in os.getloadavg()]
     cpu = pin_one_core()
@@ -295,6 +306,10 @@ def main(argv: list[str] | None = None) -> dict:
         "naive_numpy_scipy": lambda p: naive_segment(p, window_m=DEFAULT_WINDOW_M,
                                                      tolerance_m=DEFAULT_TOLERANCE_M),
         "ground_surface": segment_ground,
+        # the same surface without numba (bit-equal; tests/geometry/test_jit.py)
+        "ground_surface_numpy": lambda p: _estimate(p, None, DEFAULT_WINDOW_M,
+                                                    tolerance_m=DEFAULT_TOLERANCE_M,
+                                                    compiled=False),
     }, kitti_frames, args.repeats)
     # the naive version is the same method: labels differ only by cell rounding (float32 vs
     # float64) and the 0.2 mm height quantum
@@ -326,6 +341,7 @@ def main(argv: list[str] | None = None) -> dict:
             "threads": {v: os.environ.get(v) for v in
                         ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")},
             "torch_imported": "torch" in sys.modules,
+            "numba_kernels": numba_enabled(),
             "patchworkpp": patchworkpp_available()[1] or _patchwork_version(),
         },
         "runs": args.runs,

@@ -12,9 +12,12 @@ Algorithm (``../shared/DESIGN.md``, "The ground surface"):
 3. A point is ground when ``z <= surface(cell) + tolerance_m`` (:meth:`GroundSurface.is_ground`).
 4. :meth:`GroundSurface.fill` grows the valid surface into empty cells (needed for anchors).
 
-Speed. The whole estimate is one binning pass and one separable filter, about 1 to 1.5 ms for a
-120k-point frame on one core (bench/bench_ground.py), against about 14 ms for a naive
-``np.maximum.at`` + ``scipy.ndimage.minimum_filter`` version. Three choices make it so:
+Speed. The whole estimate is one binning pass and one separable filter. On the 9 KITTI frames
+(120k points, 360 degrees, bench/bench_ground.py) on one core of this project's CI machine, the
+numpy code below takes about 9 ms and, where numba is installed (the optional ``fast`` extra),
+the fused kernels of :mod:`gadet.geometry._ground_kernels` take about 4.5 ms and give the same
+surface and labels bit for bit; a naive ``np.maximum.at`` + ``scipy.ndimage.minimum_filter``
+version takes about 34 ms on the same machine. Three choices make the numpy code fast:
 
 - Heights are binned as int16 codes, ``floor((z - z_min) / quantum)`` with
   ``quantum = (z_max - z_min) / 30000`` (0.2 mm for the default 6 m band, far below the lidar's
@@ -43,6 +46,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 from scipy import ndimage
 
+from gadet.geometry._jit import numba_enabled
 from gadet.geometry.grid import BevGrid
 
 __all__ = [
@@ -75,6 +79,9 @@ DEFAULT_TOLERANCE_M = 0.25
 _EMPTY_BIN = np.int16(np.iinfo(np.int16).min)
 _EMPTY = np.int16(np.iinfo(np.int16).max)
 _N_CODES = 30000
+#: Columns per block of the compiled filter's pass along x: two (n_x + 2r, 64) int16 blocks
+#: (about 270 KB at the default grid) stay in the core's cache through the doubling steps.
+_BLOCK_COLUMNS = 64
 
 
 @runtime_checkable
@@ -360,7 +367,9 @@ def segment_ground(
     return _estimate(points, grid, window_m, tolerance_m=tolerance_m)
 
 
-def _estimate(points, grid, window_m, *, tolerance_m):
+def _estimate(points, grid, window_m, *, tolerance_m, compiled: bool | None = None):
+    """The surface (and labels when ``tolerance_m`` is given); ``compiled`` picks the numba
+    kernels (default: :func:`gadet.geometry._jit.numba_enabled`) or the numpy code."""
     grid = BevGrid() if grid is None else grid
     r = window_cells(window_m, grid.cell_size_m)
     p = _xyz(points, "estimate_ground_surface")
@@ -368,6 +377,8 @@ def _estimate(points, grid, window_m, *, tolerance_m):
     if len(p) == 0:
         empty_surface = GroundSurface(grid, np.full((n_x, n_y), np.nan, dtype=np.float32))
         return empty_surface, np.zeros(0, dtype=bool)
+    if numba_enabled() if compiled is None else compiled:
+        return _estimate_compiled(p, grid, r, tolerance_m)
     i, j, codes, outside = _cells(p, grid)
     _refuse_non_finite(p)
 
@@ -399,7 +410,8 @@ def _estimate(points, grid, window_m, *, tolerance_m):
         return surface, None
 
     # 3. labels: each point against its own cell's surface, decoded as in _decode
-    lin -= r * y_p + r  # outside points land on a garbage slot, masked below
+    lin -= r * y_p + r
+    np.copyto(lin, 0, where=outside)  # any slot inside the result: masked below
     z0, inv_q = height_codes_scale(grid)
     q = np.float32(1.0) / inv_q
     h = np.multiply(surf[lin], q, dtype=np.float32)
@@ -407,6 +419,55 @@ def _estimate(points, grid, window_m, *, tolerance_m):
     h += np.float32(tolerance_m)
     labels = p[:, 2] <= h
     labels &= ~outside
+    return surface, labels
+
+
+def _filter_shifts(window: int) -> np.ndarray:
+    """The doubling shifts of one axis of :func:`_min_filter_flat` (31 cells: 1, 2, 4, 8, 15)."""
+    s, shifts = 1, []
+    while 2 * s <= window:
+        shifts.append(s)
+        s *= 2
+    if window - s:
+        shifts.append(window - s)
+    return np.array(shifts, dtype=np.int64)
+
+
+def _estimate_compiled(p, grid, r, tolerance_m):
+    """:func:`_estimate` with the numba kernels of :mod:`gadet.geometry._ground_kernels`.
+
+    The same surface and labels bit for bit (tests/geometry/test_jit.py), several times faster:
+    the binning, the filter and the decoding each become one fused loop.
+    """
+    from gadet.geometry import _ground_kernels as _kernels  # imports numba
+
+    n_x, n_y = grid.shape
+    inv = np.float32(1.0 / grid.cell_size_m)
+    z0, inv_q = height_codes_scale(grid)
+    q = np.float32(1.0) / inv_q
+    offset = z0 + np.float32(1.5) * q
+    work = _workspace(n_x, n_y, r)
+    hmap = work.hmap
+    hmap.fill(_EMPTY_BIN)
+    cell_of = np.empty(len(p), dtype=np.int32)
+    bad = _kernels.bin_max(
+        p, np.float32(grid.x_min_m), np.float32(grid.y_min_m), inv, z0, inv_q,
+        n_x, n_y, _N_CODES, r, hmap, cell_of,
+    )
+    if bad:
+        _refuse_non_finite(p)
+    height = np.empty((n_x, n_y), dtype=np.float32)
+    _kernels.filter_decode(
+        hmap, n_x, n_y, r, q, offset, _filter_shifts(2 * r + 1), *work.compiled, work.codes,
+        height,
+    )
+    surface = GroundSurface(grid, height)
+    if tolerance_m is None:
+        return surface, None
+    labels = np.empty(len(p), dtype=bool)
+    _kernels.label_points(
+        p, cell_of, work.codes.reshape(-1), q, offset, np.float32(tolerance_m), labels
+    )
     return surface, labels
 
 
@@ -431,6 +492,9 @@ class _Workspace:
     bufs: tuple[np.ndarray, np.ndarray]  # (size,) int16 each: the filter's ping-pong buffers
     empty: np.ndarray  # (n_x, n_y) bool
     nan_bits: np.ndarray  # (n_x, n_y) int32
+    codes: np.ndarray  # (n_x, n_y) int16: the filtered codes (compiled path)
+    # the compiled filter's scratch: two column blocks, the x-pass result, two row buffers
+    compiled: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
 
 
 _WORK = threading.local()
@@ -452,6 +516,14 @@ def _workspace(n_x: int, n_y: int, r: int) -> _Workspace:
             bufs=(np.empty(size, dtype=np.int16), np.empty(size, dtype=np.int16)),
             empty=np.empty((n_x, n_y), dtype=bool),
             nan_bits=np.empty((n_x, n_y), dtype=np.int32),
+            codes=np.empty((n_x, n_y), dtype=np.int16),
+            compiled=(
+                np.empty((n_x + 2 * r, _BLOCK_COLUMNS), dtype=np.int16),
+                np.empty((n_x + 2 * r, _BLOCK_COLUMNS), dtype=np.int16),
+                np.empty((n_x, n_y + 2 * r), dtype=np.int16),
+                np.empty(n_y + 2 * r, dtype=np.int16),
+                np.empty(n_y + 2 * r, dtype=np.int16),
+            ),
         )
         _WORK.cache = cached = (key, work)
     return cached[1]

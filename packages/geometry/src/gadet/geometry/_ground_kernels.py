@@ -1,0 +1,201 @@
+"""Compiled kernels of the ground surface (numba; see :mod:`gadet.geometry._jit`).
+
+Each kernel fuses a chain of numpy passes of :func:`gadet.geometry.ground._estimate` into one
+loop and reproduces it bit for bit: the same float32 arithmetic in the same order (no fused
+multiply-add: numba compiles without ``fastmath``), the same int16 codes, and an exact integer
+min filter. ``tests/geometry/test_jit.py`` compares both paths on real and random frames.
+
+The buffers follow the numpy path's layout: the height map is an int16 buffer padded by ``r``
+empty cells on each side, ``(n_x + 2 r, n_y + 2 r)``, flattened.
+
+This module imports numba; ``gadet.geometry.ground`` imports it only when
+:func:`gadet.geometry._jit.numba_enabled`. The inner loops are small functions over 1-D arrays
+with offsets taken as slices: an index computed inside the loop (``a[c + sh]``) keeps LLVM from
+vectorising it, a slice (``a[sh:][c]``) does not (about 5x on the pass along y).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+_EMPTY_BIN = np.int16(np.iinfo(np.int16).min)
+_EMPTY = np.int16(np.iinfo(np.int16).max)
+
+_njit = numba.njit(cache=True, nogil=True)
+
+
+@_njit
+def _min_into(a, b, out, n):
+    """``out[:n] = minimum(a[:n], b[:n])`` for distinct int16 arrays."""
+    for c in range(n):
+        x = a[c]
+        y = b[c]
+        out[c] = y if y < x else x
+
+
+@_njit
+def _decode_row(codes, own, q, offset, codes_out, height_out, n):
+    """One row of codes and heights; NaN where the cell's own height-map entry is empty."""
+    nan = np.float32(np.nan)
+    for j in range(n):
+        code = codes[j]
+        codes_out[j] = code
+        height_out[j] = nan if own[j] == _EMPTY_BIN else np.float32(code) * q + offset
+
+
+@_njit
+def _negative_zero(fx, fy, fz):
+    return (
+        math.copysign(1.0, fx) < 0 or math.copysign(1.0, fy) < 0 or math.copysign(1.0, fz) < 0
+    )
+
+
+@_njit
+def bin_max(p, x0, y0, inv_cell, z0, inv_q, n_x, n_y, n_codes, r, hmap, cell_of):
+    """Bin points into the padded int16 height map, keeping each cell's max code.
+
+    Parameters
+    ----------
+    p : ndarray of shape (N, >=3), float32
+    x0, y0, inv_cell, z0, inv_q : float32
+        The region's corner, ``1 / cell_size`` and the height code's scale.
+    n_x, n_y, n_codes, r : int
+        The grid's shape, the number of codes and the filter's half-width.
+    hmap : ndarray of shape ((n_x + 2 r) * (n_y + 2 r) + 1,), int16
+        Filled with ``INT16_MIN`` (empty) by the caller; updated in place.
+    cell_of : ndarray of shape (N,), int32
+        Out: each point's unpadded cell ``i * n_y + j``, or -1 outside the region or z band.
+
+    Returns
+    -------
+    int
+        1 when some coordinate is not finite (such points are outside), else 0.
+    """
+    y_p = n_y + 2 * r
+    fnx = np.float32(n_x)
+    fny = np.float32(n_y)
+    fnc = np.float32(n_codes)
+    bad = 0
+    for k in range(p.shape[0]):
+        x = p[k, 0]
+        y = p[k, 1]
+        z = p[k, 2]
+        fx = (x - x0) * inv_cell
+        fy = (y - y0) * inv_cell
+        fz = (z - z0) * inv_q
+        # 0 <= f < n (False for NaN), and -0.0 outside as in the numpy path's unsigned compare
+        if not (fx >= 0 and fy >= 0 and fz >= 0 and fx < fnx and fy < fny and fz < fnc) or (
+            (fx == 0 or fy == 0 or fz == 0) and _negative_zero(fx, fy, fz)
+        ):
+            cell_of[k] = -1
+            if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
+                bad = 1
+            continue
+        i = np.int32(fx)
+        j = np.int32(fy)
+        code = np.int16(fz)
+        cell_of[k] = i * n_y + j
+        slot = (i + r) * y_p + (j + r)
+        if code > hmap[slot]:
+            hmap[slot] = code
+    return bad
+
+
+@_njit
+def filter_decode(hmap, n_x, n_y, r, q, offset, shifts, block_a, block_b, rows, row_a, row_b,
+                  codes_out, height_out):
+    """Min filter (2r+1) x (2r+1) ignoring empty cells, then decode to heights.
+
+    The pass along x runs on blocks of columns small enough to stay in cache, and ping-pongs
+    between two buffers so that every step is a vectorised min of two distinct arrays (an
+    in-place shifted min does not vectorise); the pass along y and the decoding run row by row.
+
+    Parameters
+    ----------
+    hmap : ndarray of shape ((n_x + 2 r) * (n_y + 2 r) + 1,), int16
+        The binned height map, ``INT16_MIN`` where empty. Read only: a code ``c`` is filtered as
+        ``c - 1`` and empty as ``INT16_MAX`` (the identity of min), as in the numpy path.
+    q, offset : float32
+        A filtered (shifted) code ``c`` decodes to ``c * q + offset``.
+    shifts : ndarray of int64
+        The doubling shifts of one axis (``ground._filter_shifts``).
+    block_a, block_b : ndarray of shape (n_x + 2 r, B), int16
+        Scratch for the pass along x, B columns at a time.
+    rows : ndarray of shape (n_x, n_y + 2 r), int16
+        Scratch: the result of the pass along x (clobbered).
+    row_a, row_b : ndarray of shape (n_y + 2 r,), int16
+        Scratch for the pass along y of one row.
+    codes_out : ndarray of shape (n_x, n_y), int16
+        Out: the filtered, shifted codes.
+    height_out : ndarray of shape (n_x, n_y), float32
+        Out: the heights; NaN where the cell itself is empty.
+    """
+    y_p = n_y + 2 * r
+    n_rows = n_x + 2 * r
+    width = block_a.shape[1]
+    one = np.int16(1)
+    # The loads and stores go through 1-D row views: numba does not vectorise the strided 2-D
+    # view of a column block, while a contiguous row view costs a few ns.
+    for c0 in range(0, y_p, width):
+        nc = min(width, y_p - c0)
+        for i in range(n_rows):
+            h_row = hmap[i * y_p + c0 :]
+            b_row = block_a[i]
+            for c in range(nc):
+                v = h_row[c]
+                b_row[c] = _EMPTY if v == _EMPTY_BIN else v - one
+        src, dst = block_a, block_b
+        n = n_rows
+        for sh in shifts:
+            n -= sh
+            for i in range(n):
+                for c in range(nc):
+                    x = src[i, c]
+                    y = src[i + sh, c]
+                    dst[i, c] = y if y < x else x
+            src, dst = dst, src
+        for i in range(n_x):
+            r_row = rows[i, c0:]
+            s_row = src[i]
+            for c in range(nc):
+                r_row[c] = s_row[c]
+    for i in range(n_x):
+        src = rows[i]
+        m = y_p
+        for k in range(len(shifts)):
+            sh = shifts[k]
+            m -= sh
+            dst = row_a if k % 2 == 0 else row_b
+            _min_into(src, src[sh:], dst, m)
+            src = dst
+        own = hmap[(i + r) * y_p + r :]
+        _decode_row(src, own, q, offset, codes_out[i], height_out[i], n_y)
+    return 0
+
+
+@_njit
+def label_points(p, cell_of, codes, q, offset, tolerance, labels):
+    """``labels[k] = z_k <= height(cell_k) + tolerance`` (False outside), as the numpy path.
+
+    Parameters
+    ----------
+    p : ndarray of shape (N, >=3), float32
+    cell_of : ndarray of shape (N,), int32
+        From :func:`bin_max`.
+    codes : ndarray of shape (n_x * n_y,), int16
+        The filtered, shifted codes (``codes_out`` of :func:`filter_decode`, flattened).
+    q, offset, tolerance : float32
+    labels : ndarray of shape (N,), bool
+        Out.
+    """
+    for k in range(p.shape[0]):
+        cell = cell_of[k]
+        if cell < 0:
+            labels[k] = False
+        else:
+            h = np.float32(codes[cell]) * q + offset
+            labels[k] = p[k, 2] <= h + tolerance
+    return 0

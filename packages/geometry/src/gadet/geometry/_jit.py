@@ -1,0 +1,30 @@
+"""Optional compiled kernels: numba when it is installed, the numpy code otherwise.
+
+``gadet.geometry`` depends on numpy and scipy only. A few hot loops (the ground surface's binning
+and min filter) are memory-bound chains of numpy passes; fused into one compiled loop they run
+several times faster. numba is therefore an optional extra (``pip install gadet-geometry[fast]``),
+and every kernel written for it has a numpy twin that gives the same result bit for bit (tests in
+``tests/geometry/test_jit.py`` compare the two).
+
+Set ``GADET_NUMBA=0`` in the environment to use the numpy code even where numba is installed.
+Kernel modules (``_ground_kernels``) import numba at their top and are themselves imported
+lazily, at the first call that uses them, so importing ``gadet.geometry`` stays cheap and never
+needs numba. Compiled code is cached on disk (``cache=True``), so a new process (a data-loader
+worker, a CI run) pays the compilation only once per machine.
+"""
+
+from __future__ import annotations
+
+import functools
+import importlib.util
+import os
+
+__all__ = ["numba_enabled"]
+
+
+@functools.cache
+def numba_enabled() -> bool:
+    """Whether compiled kernels are used: numba is importable and ``GADET_NUMBA`` is not ``0``."""
+    if os.environ.get("GADET_NUMBA", "1").strip() == "0":
+        return False
+    return importlib.util.find_spec("numba") is not None

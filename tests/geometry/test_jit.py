@@ -1,0 +1,103 @@
+"""The compiled (numba) ground-surface kernels give the numpy code's result bit for bit."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gadet.geometry import _jit
+from gadet.geometry.grid import BevGrid
+from gadet.geometry.ground import _estimate
+
+DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data"
+FRAMES = sorted((DATA / "kitti_object/training/velodyne").glob("*.bin"))
+
+
+def both(points, grid=None, window_m=1.9, tolerance_m=0.25):
+    """(numpy surface, labels), (compiled surface, labels)."""
+    a = _estimate(points, grid, window_m, tolerance_m=tolerance_m, compiled=False)
+    b = _estimate(points, grid, window_m, tolerance_m=tolerance_m, compiled=True)
+    return a, b
+
+
+def assert_same(a, b):
+    (sa, la), (sb, lb) = a, b
+    assert sa.grid == sb.grid
+    np.testing.assert_array_equal(sa.height, sb.height)  # NaN where empty, in both
+    np.testing.assert_array_equal(la, lb)
+
+
+def test_numba_is_installed_for_the_suite():
+    # make test installs the fast extra: without it the comparisons below would be vacuous
+    assert _jit.numba_enabled()
+
+
+def test_disabled_by_environment(monkeypatch):
+    monkeypatch.setenv("GADET_NUMBA", "0")
+    _jit.numba_enabled.cache_clear()
+    try:
+        assert not _jit.numba_enabled()
+    finally:
+        monkeypatch.delenv("GADET_NUMBA")
+        _jit.numba_enabled.cache_clear()
+    assert _jit.numba_enabled()
+
+
+@pytest.mark.parametrize("path", FRAMES, ids=[p.stem for p in FRAMES])
+def test_real_kitti_frames(path):
+    points = np.fromfile(path, dtype=np.float32).reshape(-1, 4)
+    a, b = both(points)
+    assert_same(a, b)
+    assert a[0].valid.sum() > 10_000 and a[1].mean() > 0.3  # a real surface, not a trivial one
+
+
+@pytest.mark.parametrize("window_m", [0.2, 0.6, 1.9, 3.0, 6.4])  # r = 0, 1, 4, 7, 16
+def test_windows_and_a_coarse_off_centre_grid(window_m):
+    rng = np.random.default_rng(int(window_m * 10))
+    grid = BevGrid(x_min_m=-7.3, x_max_m=12.1, y_min_m=-3.0, y_max_m=9.4, cell_size_m=0.2)
+    pts = rng.uniform([-10, -5, -4, 0], [15, 12, 4, 1], size=(20_000, 4)).astype(np.float32)
+    assert_same(*both(pts, grid, window_m=window_m, tolerance_m=0.1))
+
+
+def test_cell_edges_negative_zero_and_the_band_edges():
+    grid = BevGrid(x_min_m=0.0, x_max_m=4.0, y_min_m=0.0, y_max_m=2.0, cell_size_m=0.1)
+    edge = np.array(
+        [
+            [-0.0, 1.0, 0.0, 0],  # -0.0 at the region's edge: outside in both paths
+            [0.0, 1.0, 0.0, 0],
+            [4.0, 1.0, 0.0, 0],  # the far edge is outside
+            [3.9999998, 1.9999999, 2.9999998, 0],
+            [1.0, 1.0, -3.0, 0],  # the band's bottom is inside, its top outside
+            [1.0, 1.0, 3.0, 0],
+            [0.1, 0.2, -1.0, 0],  # exactly on cell edges
+            [0.3, 0.7, -1.5, 0],
+        ],
+        dtype=np.float32,
+    )
+    a, b = both(edge, grid, window_m=0.3)
+    assert_same(a, b)
+    assert not a[1][0] and not a[1][2] and not a[1][5] and a[1][4]
+
+
+def test_empty_all_outside_float64_and_strided_input():
+    grid = BevGrid(x_min_m=-5, x_max_m=5, y_min_m=-4, y_max_m=4)
+    rng = np.random.default_rng(7)
+    pts = rng.uniform([-6, -5, -3.5, 0], [6, 5, 3.5, 1], size=(5000, 4))
+    assert_same(*both(np.zeros((0, 4), np.float32), grid))
+    assert_same(*both(pts + [100, 0, 0, 0], grid))  # every point outside: all invalid
+    assert_same(*both(pts, grid))  # float64, converted
+    wide = np.zeros((5000, 8), np.float32)
+    wide[:, 2:6] = pts
+    assert_same(*both(wide[:, 2:6], grid))  # a strided (non-contiguous) view
+
+
+@pytest.mark.parametrize("compiled", [False, True])
+def test_non_finite_is_refused_by_both(compiled):
+    pts = np.random.default_rng(3).uniform(-5, 5, size=(300, 4)).astype(np.float32)
+    pts[41, 0] = np.nan
+    with pytest.raises(ValueError, match="row 41"):
+        _estimate(pts, BevGrid(), 1.9, tolerance_m=0.25, compiled=compiled)
+    pts[41, 0] = 0
+    pts[7, 2] = -np.inf  # outside the band too, but still refused
+    with pytest.raises(ValueError, match="row 7"):
+        _estimate(pts, BevGrid(), 1.9, tolerance_m=None, compiled=compiled)
