@@ -70,10 +70,14 @@ def write_kitti_shards(frames, out: Path) -> tuple[str, str | None]:
 
 
 def stage_split(dm, urls, n_frames: int, rng_seed: int) -> dict[str, list[float]]:
-    """Seconds per frame of each stage, the stream's calls made one by one."""
+    """Seconds per frame of each stage, the stream's calls made one by one.
+
+    These are the calls of ``augment_frame`` and ``FrameEncoder.encode`` (through
+    ``encode_cropped``), split where the stages meet; "ground" is the encoder's filled surface.
+    """
     from gadet.geometry import augment as aug
     from gadet.geometry.anchors import generate_anchors
-    from gadet.geometry.bev import bev_features
+    from gadet.geometry.bev import bev_features_and_counts
     from gadet.models.data import collate, decode_sample
     from gadet.models.data.encoder import EncodedFrame
 
@@ -101,24 +105,22 @@ def stage_split(dm, urls, n_frames: int, rng_seed: int) -> dict[str, list[float]
                 quotas=dict(s.gt_samples), min_points=s.gt_min_points, rng=rng)
         t2 = time.perf_counter()
         if s is not None:
-            points, boxes, _ = aug.random_flip(points, boxes, rng=rng, p=s.flip_p)
-            points, boxes, _ = aug.random_rotation(points, boxes, rng=rng,
-                                                   max_angle_rad=s.rotation_max_rad)
-            points, boxes, _ = aug.random_scale(points, boxes, rng=rng,
-                                                min_factor=s.scale_range[0],
-                                                max_factor=s.scale_range[1])
+            points, boxes, _ = aug.flip_rotate_scale(
+                points, boxes, rng=rng, flip_p=s.flip_p, max_angle_rad=s.rotation_max_rad,
+                min_factor=s.scale_range[0], max_factor=s.scale_range[1])
         t3 = time.perf_counter()
         pts = enc.crop_points(np.asarray(points, np.float32))
         gt_boxes, gt_classes = enc.filter_gt(np.asarray(boxes, np.float32), names)
         t4 = time.perf_counter()
         model = enc.ground_model(pts, rng=rng)
-        height = model.height_grid(enc.grid)
+        height = enc._height_grid(model, True)
         t5 = time.perf_counter()
-        bev = bev_features(pts, enc.grid, model, slice_min_m=enc.slice_min_m,
-                           slice_max_m=enc.slice_max_m, n_slices=enc.n_slices)
+        bev, counts = bev_features_and_counts(
+            pts, enc.grid, model, slice_min_m=enc.slice_min_m, slice_max_m=enc.slice_max_m,
+            n_slices=enc.n_slices)
         t6 = time.perf_counter()
         a = generate_anchors(pts, enc.grid, model, enc.anchor_sizes, stride_m=enc.anchor_stride_m,
-                             min_points=enc.min_points)
+                             min_points=enc.min_points, ground_height=height, cell_counts=counts)
         t7 = time.perf_counter()
         e = EncodedFrame(bev=bev, ground_height=height, anchors=a.boxes, anchor_valid=a.keep,
                          anchor_class=a.class_index, gt_boxes=gt_boxes, gt_classes=gt_classes,

@@ -8,6 +8,12 @@ an anchor is kept when its axis-aligned BEV footprint holds at least ``min_point
 (AVOD: 1). The lattice is the same for every frame (fixed order, fixed A); only ``keep`` and z
 change, so batches stack without padding.
 
+Speed (issue 5). Everything frame-independent (the lattice, its centre cells, the flat indices of
+each footprint's four summed-area corners) is computed once per configuration; per frame there
+is one binning of the points (or none, when the caller passes the BEV's per-cell counts), an
+int32 summed-area table, four flat gathers, and one z look-up per lattice point shared by all
+classes and yaws. The result is bit for bit that of the direct computation (tests).
+
 Shapes: ``A`` anchors = classes x lattice x (along x) x lattice (along y) x yaws, in that order.
 """
 
@@ -171,6 +177,26 @@ def footprint_spans(boxes: np.ndarray, grid: BevGrid) -> tuple[np.ndarray, ...]:
     return i0, np.maximum(i1, i0), j0, np.maximum(j1, j0)
 
 
+def _cell_counts(points: np.ndarray, grid: BevGrid) -> np.ndarray:
+    """(n_x, n_y) int64: points per cell; points outside the region or z band are not counted."""
+    n_x, n_y = grid.shape
+    i, j, _, outside = _cells(points.astype(np.float32, copy=False), grid)
+    lin = i.astype(np.int64) * n_y + j
+    return np.bincount(lin[~outside], minlength=n_x * n_y).reshape(n_x, n_y)
+
+
+def _flat_integral(counts: np.ndarray) -> np.ndarray:
+    """The summed-area table of ``counts`` (n_x, n_y), flattened: ((n_x + 1) * (n_y + 1),) int32.
+
+    int32 holds any frame's count (< 2**31 points) and halves the bytes of the gathers.
+    """
+    n_x, n_y = counts.shape
+    table = np.zeros((n_x + 1, n_y + 1), dtype=np.int32)
+    rows = np.cumsum(counts, axis=0, dtype=np.int32)
+    np.cumsum(rows, axis=1, out=table[1:, 1:])
+    return table.reshape(-1)
+
+
 def _span_counts(spans: tuple[np.ndarray, ...], table: np.ndarray) -> np.ndarray:
     i0, i1, j0, j1 = spans
     return table[i1, j1] - table[i0, j1] - table[i1, j0] + table[i0, j0]
@@ -192,6 +218,10 @@ class _LatticePlan:
     class_index: np.ndarray  # (A,) int64
     centre_cell: np.ndarray  # (A,) int64: flat index of the centre's cell in the grid
     spans: tuple[np.ndarray, ...]  # footprint spans, as footprint_spans
+    lattice_cell: np.ndarray  # (Lx * Ly,) int64: centre cells of the lattice points (class 0, yaw 0)
+    half_height: np.ndarray  # (C, 1, 1, 1) float32: h / 2 per class
+    shape: tuple[int, int, int, int]  # (C, Lx, Ly, Yaws): A in the lattice's order
+    corners: tuple[np.ndarray, ...]  # (A,) intp each: flat [i1, j1], [i0, j1], [i1, j0], [i0, j0]
 
 
 @functools.lru_cache(maxsize=8)
@@ -205,10 +235,22 @@ def _lattice_plan(grid: BevGrid, sizes: tuple, stride_m: float, yaws: tuple) -> 
     n_x, n_y = grid.shape
     ci = np.clip(np.floor((boxes[:, 0] - grid.x_min_m) / grid.cell_size_m), 0, n_x - 1)
     cj = np.clip(np.floor((boxes[:, 1] - grid.y_min_m) / grid.cell_size_m), 0, n_y - 1)
-    plan = _LatticePlan(boxes=boxes, class_index=class_index,
-                        centre_cell=ci.astype(np.int64) * n_y + cj.astype(np.int64),
-                        spans=footprint_spans(boxes, grid))
-    for a in (plan.boxes, plan.class_index, plan.centre_cell, *plan.spans):
+    centre_cell = ci.astype(np.int64) * n_y + cj.astype(np.int64)
+    xs, ys = _lattice_centres(grid, stride_m)
+    shape = (len(sizes), len(xs), len(ys), len(yaws))
+    spans = footprint_spans(boxes, grid)
+    i0, i1, j0, j1 = spans
+    row = n_y + 1  # the summed-area table's row length
+    plan = _LatticePlan(
+        boxes=boxes, class_index=class_index, centre_cell=centre_cell, spans=spans,
+        lattice_cell=np.ascontiguousarray(centre_cell.reshape(shape)[0, :, :, 0].reshape(-1)),
+        half_height=(np.float32(0.5) * boxes[:, 5]).reshape(shape)[:, :1, :1, :1].copy(),
+        shape=shape,
+        corners=tuple((a * row + b).astype(np.intp) for a, b in ((i1, j1), (i0, j1), (i1, j0),
+                                                                   (i0, j0))),
+    )
+    for a in (plan.boxes, plan.class_index, plan.centre_cell, *plan.spans, plan.lattice_cell,
+              plan.half_height, *plan.corners):
         a.setflags(write=False)
     return plan
 
@@ -223,6 +265,8 @@ def generate_anchors(
     yaws_rad: Sequence[float] = (0.0, np.pi / 2),
     min_points: int = 1,
     fallback_ground_z_m: float = -DEFAULT_SENSOR_HEIGHT_M,
+    ground_height: np.ndarray | None = None,
+    cell_counts: np.ndarray | None = None,
 ) -> AnchorSet:
     """The ground-aware anchors of one frame.
 
@@ -242,6 +286,11 @@ def generate_anchors(
     fallback_ground_z_m : float
         Ground height where the model knows none (an empty frame): KITTI's road, 1.73 m below
         the sensor. Keeps every anchor finite.
+    ground_height : ndarray of shape (n_x, n_y), optional
+        ``ground.height_grid(grid)`` when the caller already has it (it is then not asked again).
+    cell_counts : ndarray of shape (n_x, n_y), int, optional
+        The per-cell counts of ``points`` (those inside the region and z band) when the caller
+        already binned them, e.g. for the BEV density; ``points`` is then not binned again.
 
     Returns
     -------
@@ -254,19 +303,37 @@ def generate_anchors(
         grid, tuple((str(k), tuple(float(v) for v in lwh)) for k, lwh in sizes.items()),
         float(stride_m), tuple(float(y) for y in np.asarray(yaws_rad).reshape(-1)),
     )
-    heights = np.asarray(ground.height_grid(grid), dtype=np.float32)
+    if ground_height is None:
+        ground_height = ground.height_grid(grid)
+    heights = np.asarray(ground_height, dtype=np.float32)
     if heights.shape != grid.shape:
         raise ValueError(
             f"ground.height_grid(grid) must have shape {grid.shape}, got {heights.shape}"
         )
     boxes = plan.boxes.copy()
-    z = heights.reshape(-1)[plan.centre_cell]
+    # one z per lattice point, shared by every class and yaw: (Lx * Ly,) -> (C, Lx, Ly, Yaws)
+    z = heights.reshape(-1).take(plan.lattice_cell)
     z = np.where(np.isnan(z), np.float32(fallback_ground_z_m), z)
-    boxes[:, 2] = z + 0.5 * boxes[:, 5]
+    c, lx, ly, n_yaw = plan.shape
+    boxes.reshape(c, lx, ly, n_yaw, 7)[..., 2] = z.reshape(1, lx, ly, 1) + plan.half_height
     class_index = plan.class_index.copy()
     if min_points == 0:
         keep = np.ones(len(boxes), dtype=bool)
     else:
-        table = point_count_integral(points, grid)
-        keep = _span_counts(plan.spans, table) >= min_points
+        if cell_counts is None:
+            p = np.asarray(points)
+            if p.ndim != 2 or p.shape[1] < 3:
+                raise ValueError(f"points: expected shape (N, >=3), got {p.shape}")
+            cell_counts = _cell_counts(p, grid)
+        elif cell_counts.shape != grid.shape:
+            raise ValueError(
+                f"cell_counts must have the grid's shape {grid.shape}, got {cell_counts.shape}"
+            )
+        table = _flat_integral(cell_counts)
+        f11, f01, f10, f00 = plan.corners
+        counts = table.take(f11)
+        counts -= table.take(f01)
+        counts -= table.take(f10)
+        counts += table.take(f00)
+        keep = counts >= min_points
     return AnchorSet(boxes=boxes, class_index=class_index, keep=keep)

@@ -431,3 +431,89 @@ def random_scale(
     factor = float(rng.uniform(min_factor, max_factor))
     pts, bxs = scale(pts, bxs, factor)
     return pts, bxs, ScaleParams(factor)
+
+
+@dataclass(frozen=True)
+class GlobalParams:
+    """What :func:`flip_rotate_scale` drew: the flip, then the rotation, then the scale."""
+
+    flip: FlipParams
+    rotation: RotationParams
+    scale: ScaleParams
+
+
+def flip_rotate_scale(
+    points: np.ndarray,
+    boxes: np.ndarray,
+    *,
+    rng: np.random.Generator,
+    flip_p: float,
+    max_angle_rad: float,
+    min_factor: float,
+    max_factor: float,
+) -> tuple[np.ndarray, np.ndarray, GlobalParams]:
+    """:func:`random_flip`, then :func:`random_rotation`, then :func:`random_scale`, in one pass.
+
+    The same draws from ``rng`` in the same order, and the same arrays bit for bit, as the three
+    calls in a row: each point's x and y are flipped and turned in float64, rounded to the
+    points' dtype, then scaled in it, as the three steps do. Only the points are written once,
+    instead of three copies of the frame.
+
+    Parameters
+    ----------
+    points : ndarray of shape (N, >=3)
+    boxes : ndarray of shape (M, 7)
+    rng : numpy.random.Generator
+    flip_p : float
+        Probability of the mirror ``y -> -y``.
+    max_angle_rad : float
+        The rotation is uniform in ``[-max_angle_rad, max_angle_rad]``, CCW about +z.
+    min_factor, max_factor : float
+        The scale is uniform in ``[min_factor, max_factor]``, about the sensor origin.
+
+    Returns
+    -------
+    points : ndarray of shape (N, >=3)
+        A new array, the input's dtype (float64 for integer input).
+    boxes : ndarray of shape (M, 7)
+    params : GlobalParams
+    """
+    pts, bxs = _check_scene(points, boxes)
+    if not 0.0 <= flip_p <= 1.0:
+        raise ValueError(f"random_flip: p must be in [0, 1], got {flip_p}")
+    flipped = bool(rng.random() < flip_p)
+    if not max_angle_rad >= 0:
+        raise ValueError(f"random_rotation: max_angle_rad must be >= 0, got {max_angle_rad}")
+    angle = float(rng.uniform(-max_angle_rad, max_angle_rad))
+    if not 0 < min_factor <= max_factor:
+        raise ValueError(
+            f"random_scale: need 0 < min_factor <= max_factor, got {min_factor}, {max_factor}"
+        )
+    factor = float(rng.uniform(min_factor, max_factor))
+
+    # the boxes (a few rows) go through the three transforms themselves
+    no_points = np.zeros((0, 3), np.float32)
+    if flipped:
+        _, bxs = flip_y(no_points, bxs)
+    _, bxs = rotate_z(no_points, bxs, angle)
+    _, bxs = scale(no_points, bxs, factor)
+
+    if not np.issubdtype(pts.dtype, np.floating):
+        pts = pts.astype(np.float64)
+    out = np.empty(pts.shape, dtype=pts.dtype)
+    c, s = np.cos(angle), np.sin(angle)
+    x = pts[:, 0].astype(np.float64)
+    y = pts[:, 1].astype(np.float64)
+    if flipped:
+        np.negative(y, out=y)
+    f = pts.dtype.type(factor)
+    x_turned = c * x
+    x_turned -= s * y
+    y_turned = s * x
+    y_turned += c * y
+    # rounded to the points' dtype after the turn, then scaled in it, as rotate_z then scale
+    np.multiply(x_turned.astype(pts.dtype), f, out=out[:, 0])
+    np.multiply(y_turned.astype(pts.dtype), f, out=out[:, 1])
+    np.multiply(pts[:, 2], f, out=out[:, 2])
+    out[:, 3:] = pts[:, 3:]
+    return out, bxs, GlobalParams(FlipParams(flipped), RotationParams(angle), ScaleParams(factor))

@@ -7,6 +7,13 @@ cell, normalised to [0, 1] within the slice, plus one density channel
 ``min(1, log(n + 1) / log(16))`` over the points of the whole slice range.
 
 Shapes: ``C = n_slices + 1`` channels over the grid, ``(C, n_x, n_y)``, channel-first.
+
+Speed (issue 5): the points are binned once; on a :class:`~gadet.geometry.ground.GroundSurface`
+of the same grid each point's ground height is read from its own cell (what ``height_at`` would
+look up, without a second binning); the density is a 17-entry table of the same formula (it
+saturates at 15 points). The output is bit for bit that of the direct computation (tests).
+:func:`bev_features_and_counts` also returns the per-cell counts of all binned points, which
+:func:`gadet.geometry.anchors.generate_anchors` takes instead of binning the points again.
 """
 
 from __future__ import annotations
@@ -14,9 +21,16 @@ from __future__ import annotations
 import numpy as np
 
 from gadet.geometry.grid import BevGrid
-from gadet.geometry.ground import GroundModel, _cells
+from gadet.geometry.ground import GroundModel, GroundSurface, _cells
 
-__all__ = ["bev_features"]
+__all__ = ["bev_features", "bev_features_and_counts"]
+
+#: Density saturates at 15 points (``log(16) / log(16) = 1``); 16 is safely past float rounding.
+_DENSITY_CAP = 16
+#: ``min(1, log1p(n) / log(16))`` for n = 0 .. 16, with the float32 ``log1p`` of the direct form.
+_DENSITY = np.minimum(
+    1.0, np.log1p(np.arange(_DENSITY_CAP + 1, dtype=np.float32)) / np.log(16.0)
+).astype(np.float32)
 
 
 def bev_features(
@@ -47,7 +61,32 @@ def bev_features(
     ndarray of shape (n_slices + 1, n_x, n_y), float32
         Channels ``0 .. n_slices - 1``: in each cell, ``(max height above ground - slice bottom)
         / slice thickness`` of the slice's points, in [0, 1], and 0 in cells without points in
-        the slice. Channel ``n_slices``: density of the points in the whole slice range.
+        the slice. Channel ``n_slices``: density ``min(1, log(n + 1) / log(16))`` of the n points
+        of the cell within the whole slice range.
+    """
+    return bev_features_and_counts(
+        points, grid, ground, slice_min_m=slice_min_m, slice_max_m=slice_max_m, n_slices=n_slices
+    )[0]
+
+
+def bev_features_and_counts(
+    points,
+    grid: BevGrid,
+    ground: GroundModel,
+    *,
+    slice_min_m: float = -0.2,
+    slice_max_m: float = 2.3,
+    n_slices: int = 5,
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`bev_features`, and the per-cell counts of all the points binned.
+
+    Returns
+    -------
+    features : ndarray of shape (n_slices + 1, n_x, n_y), float32
+        As :func:`bev_features`.
+    counts : ndarray of shape (n_x, n_y), int64
+        Points per cell, over every point inside the grid's region and z band (not only the
+        slice range): the counts that anchor pruning sums (``generate_anchors(cell_counts=)``).
     """
     if n_slices < 1 or not slice_max_m > slice_min_m:
         raise ValueError(
@@ -62,26 +101,48 @@ def bev_features(
     n_cells = n_x * n_y
     out = np.zeros((n_slices + 1, n_x, n_y), dtype=np.float32)
     i, j, _, outside = _cells(p, grid)
-    inside = ~outside
-    if not inside.any():
-        return out
-    p, i, j = p[inside], i[inside], j[inside]
-    lin = i.astype(np.int64) * n_y + j
+    lin = i.astype(np.int64)
+    lin *= n_y
+    lin += j
+    if outside.any():
+        inside = ~outside
+        p, lin = np.compress(inside, p, axis=0), lin[inside]
+    counts = np.bincount(lin, minlength=n_cells)
+    if len(lin) == 0:
+        return out, counts.reshape(n_x, n_y)
 
-    h_ground = np.asarray(ground.height_at(p[:, :2]), dtype=np.float32)
+    h_ground = _ground_at(ground, grid, p, lin)
+    rel = p[:, 2] - h_ground  # height above the ground
+    rel -= np.float32(slice_min_m)
+    rel /= np.float32((slice_max_m - slice_min_m) / n_slices)  # slice k: k <= rel < k + 1
+    in_range = rel >= 0
+    in_range &= rel < n_slices  # NaN ground (no height anywhere) drops out here
+    rel, lin = rel[in_range], lin[in_range]
+    k = np.floor(rel)
+    rel -= k  # exact in float32: the fraction of a float32 in [0, n_slices)
+    idx = k.astype(np.int64)
+    idx *= n_cells
+    idx += lin
+    np.maximum.at(out[:n_slices].reshape(-1), idx, rel)
+
+    in_slices = np.bincount(lin, minlength=n_cells)
+    np.minimum(in_slices, _DENSITY_CAP, out=in_slices)
+    np.take(_DENSITY, in_slices, out=out[n_slices].reshape(-1))
+    return out, counts.reshape(n_x, n_y)
+
+
+def _ground_at(ground: GroundModel, grid: BevGrid, p: np.ndarray, lin: np.ndarray) -> np.ndarray:
+    """(N,) float32 ground height of each point (inside the grid; ``lin`` its flat cell).
+
+    On a surface of the same grid, ``height_at`` would bin each point into the very cell ``lin``
+    holds, so the height is read there directly.
+    """
+    if isinstance(ground, GroundSurface) and ground.grid == grid:
+        h_ground = ground.height.reshape(-1).take(lin)
+    else:
+        h_ground = np.asarray(ground.height_at(p[:, :2]), dtype=np.float32)
     missing = np.isnan(h_ground)
     if missing.any():
         filled = np.asarray(ground.height_grid(grid), dtype=np.float32).reshape(-1)
         h_ground = np.where(missing, filled[lin], h_ground)
-    above = p[:, 2] - h_ground
-    thickness = (slice_max_m - slice_min_m) / n_slices
-    rel = (above - np.float32(slice_min_m)) / np.float32(thickness)  # slice k: k <= rel < k + 1
-    in_range = (rel >= 0) & (rel < n_slices)  # NaN ground (no height anywhere) drops out here
-    rel, lin = rel[in_range], lin[in_range]
-    k = np.floor(rel).astype(np.int64)
-    heights = out[:n_slices].reshape(-1)
-    np.maximum.at(heights, k * n_cells + lin, (rel - k).astype(np.float32))
-
-    counts = np.bincount(lin, minlength=n_cells).astype(np.float32)
-    out[n_slices] = np.minimum(1.0, np.log1p(counts) / np.log(16.0)).reshape(n_x, n_y)
-    return out
+    return h_ground

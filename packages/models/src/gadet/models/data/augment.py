@@ -112,15 +112,13 @@ def augment_frame(
             min_points=settings.gt_min_points, rng=rng,
         )
         names = tuple(new_names)
-    points, boxes, flip = aug.random_flip(points, boxes, rng=rng, p=settings.flip_p)
-    points, boxes, rotation = aug.random_rotation(
-        points, boxes, rng=rng, max_angle_rad=settings.rotation_max_rad
-    )
-    points, boxes, scale = aug.random_scale(
-        points, boxes, rng=rng, min_factor=settings.scale_range[0],
-        max_factor=settings.scale_range[1],
+    # random_flip, random_rotation and random_scale in one pass (the same draws and arrays)
+    points, boxes, drawn = aug.flip_rotate_scale(
+        points, boxes, rng=rng, flip_p=settings.flip_p, max_angle_rad=settings.rotation_max_rad,
+        min_factor=settings.scale_range[0], max_factor=settings.scale_range[1],
     )
     return (
         np.asarray(points, dtype=np.float32), np.asarray(boxes, dtype=np.float32), names,
-        AugmentParams(sampled=sampled, flip=flip, rotation=rotation, scale=scale),
+        AugmentParams(sampled=sampled, flip=drawn.flip, rotation=drawn.rotation,
+                      scale=drawn.scale),
     )

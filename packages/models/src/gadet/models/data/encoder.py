@@ -13,6 +13,12 @@ Shape shorthand (as in :mod:`gadet.models.batch`):
 The encoder does NOT compute RPN or second-stage targets: the detector assigns them in torch from
 ``anchors`` and ``gt_boxes`` (so that the IoU thresholds and the mini-batch sampling are model
 settings, and targets can be recomputed on the device).
+
+Speed (issue 5, bench/bench_loader.py): the surface is filled once per frame (one feature
+transform, no distances) and its heights are handed on rather than asked for again; the points
+are binned once for the BEV and the anchor pruning; rows are cropped with ``np.compress``; and no
+array is copied that the frame does not need. Outputs are the same as the direct computation,
+bit for bit.
 """
 
 from __future__ import annotations
@@ -23,6 +29,7 @@ from typing import Literal
 
 import numpy as np
 import torch
+from scipy import ndimage
 
 from gadet.geometry.grid import BevGrid
 from gadet.models.batch import Batch
@@ -186,11 +193,14 @@ class FrameEncoder:
         """The points inside the grid: ``(N', 4)`` float32, order kept."""
         g = self.grid
         x, y, z = points[:, 0], points[:, 1], points[:, 2]
-        keep = (
-            (x >= g.x_min_m) & (x < g.x_max_m) & (y >= g.y_min_m) & (y < g.y_max_m)
-            & (z >= g.z_min_m) & (z < g.z_max_m)
-        )
-        return np.ascontiguousarray(points[keep], dtype=np.float32)
+        keep = x >= g.x_min_m
+        keep &= x < g.x_max_m
+        keep &= y >= g.y_min_m
+        keep &= y < g.y_max_m
+        keep &= z >= g.z_min_m
+        keep &= z < g.z_max_m
+        # np.compress copies whole rows, about 8x faster than boolean row indexing
+        return np.ascontiguousarray(np.compress(keep, points, axis=0), dtype=np.float32)
 
     def filter_gt(self, boxes: np.ndarray, names: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:
         """GT boxes with their centre in the grid, DontCare dropped, classes indexed.
@@ -236,7 +246,7 @@ class FrameEncoder:
                 return surface
             # One nearest-valid-cell fill of the whole grid (height_grid); it covers DESIGN.md's
             # k = d / 2 fill for every anchor size, and anchors beyond it hold no point anyway.
-            full = surface.height_grid(self.grid)
+            full = fill_nearest(surface.height)
             return GroundSurface(self.grid, full) if np.isfinite(full).any() else surface
         from gadet.geometry.plane import fit_ransac_plane
 
@@ -278,9 +288,6 @@ class FrameEncoder:
         -------
         EncodedFrame
         """
-        from gadet.geometry.anchors import generate_anchors
-        from gadet.geometry.bev import bev_features
-
         points = np.asarray(points)
         boxes = np.asarray(boxes)
         if points.ndim != 2 or points.shape[1] != 4:
@@ -297,24 +304,62 @@ class FrameEncoder:
             )
         pts = self.crop_points(points)
         gt_boxes, gt_classes = self.filter_gt(boxes, names)
-        model = self.ground_model(pts, rng=rng) if ground is None else ground
-        height = np.asarray(model.height_grid(self.grid), dtype=np.float32)
-        finite = np.isfinite(height)
-        fallback = float(np.median(height[finite])) if finite.any() else DEFAULT_GROUND_Z_M
-        if not finite.all():
+        own = ground is None
+        model = self.ground_model(pts, rng=rng) if own else ground
+        return self.encode_cropped(pts, gt_boxes, gt_classes, model, frame_id=frame_id,
+                                   own_model=own)
+
+    def encode_cropped(
+        self,
+        pts: np.ndarray,
+        gt_boxes: np.ndarray,
+        gt_classes: np.ndarray,
+        model,
+        *,
+        frame_id: str = "",
+        own_model: bool = False,
+    ) -> EncodedFrame:
+        """The rest of :meth:`encode`, after the crop, the GT filter and the ground model.
+
+        Parameters
+        ----------
+        pts : ndarray of shape (N, 4), float32
+            :meth:`crop_points` of the frame.
+        gt_boxes, gt_classes : ndarray of shape (M, 7) and (M,)
+            :meth:`filter_gt` of the frame.
+        model : GroundModel
+            The frame's ground model (:meth:`ground_model` of ``pts``, or the caller's).
+        own_model : bool
+            True when ``model`` was made by :meth:`ground_model` for this call only: its
+            filled heights then become ``ground_height`` without a copy.
+        """
+        from gadet.geometry.anchors import generate_anchors
+        from gadet.geometry.bev import bev_features_and_counts
+
+        height = self._height_grid(model, own_model)
+        finite = _all_finite_or_mask(height)
+        fallback = None
+        if finite is not True:
+            fallback = _fallback_height(height, finite)
             height = np.where(finite, height, np.float32(fallback)).astype(np.float32)
-        bev = bev_features(
+        bev, counts = bev_features_and_counts(
             pts, self.grid, model, slice_min_m=self.slice_min_m, slice_max_m=self.slice_max_m,
             n_slices=self.n_slices,
         )
-        counted = pts if self.prune == "all" else pts[~model.is_ground(pts)]
+        if self.prune == "all":
+            counted, cell_counts = pts, counts
+        else:
+            counted, cell_counts = pts[~model.is_ground(pts)], None
         anchor_set = generate_anchors(
             counted, self.grid, model, self.anchor_sizes, stride_m=self.anchor_stride_m,
-            min_points=self.min_points,
+            min_points=self.min_points, ground_height=self._model_heights(model, own_model),
+            cell_counts=cell_counts,
         )
-        anchors = np.array(anchor_set.boxes, dtype=np.float32, copy=True)
+        anchors = np.asarray(anchor_set.boxes, dtype=np.float32)  # a fresh array already
         bad_z = ~np.isfinite(anchors[:, 2])
         if bad_z.any():
+            if fallback is None:
+                fallback = _fallback_height(height, np.isfinite(height))
             anchors[bad_z, 2] = fallback + anchors[bad_z, 5] / 2.0
         return EncodedFrame(
             bev=np.ascontiguousarray(bev, dtype=np.float32),
@@ -327,6 +372,63 @@ class FrameEncoder:
             points=pts,
             frame_id=frame_id,
         )
+
+    def _model_heights(self, model, own_model: bool) -> np.ndarray | None:
+        """The filled heights of a surface made by :meth:`ground_model` (read-only), else None.
+
+        Such a surface is filled everywhere, so its ``height_grid`` would be a copy of them.
+        """
+        from gadet.geometry.ground import GroundSurface
+
+        if own_model and isinstance(model, GroundSurface) and model.grid == self.grid:
+            return model.height
+        return None
+
+    def _height_grid(self, model, own_model: bool) -> np.ndarray:
+        """``model.height_grid(grid)`` as float32, without a copy for the encoder's own surface."""
+        own = self._model_heights(model, own_model)
+        if own is not None and not np.isnan(own).any():
+            return own
+        return np.asarray(model.height_grid(self.grid), dtype=np.float32)
+
+
+def fill_nearest(height: np.ndarray) -> np.ndarray:
+    """Every NaN cell takes its nearest finite cell's height (Euclidean, in cells).
+
+    The same array as ``GroundSurface(grid, height).fill(np.inf).height`` (the same feature
+    transform, so the same cell wins a tie), without the distances, which an infinite fill
+    never reads.
+
+    Parameters
+    ----------
+    height : ndarray of shape (n_x, n_y), float32
+        NaN where unknown.
+
+    Returns
+    -------
+    ndarray of shape (n_x, n_y), float32
+        A new array; a copy of ``height`` when it has no NaN or no finite cell at all.
+    """
+    invalid = np.isnan(height)
+    if not invalid.any() or invalid.all():
+        return height.copy()
+    ii, jj = ndimage.distance_transform_edt(invalid, return_distances=False, return_indices=True)
+    lin = ii * height.shape[1]
+    lin += jj
+    return height.reshape(-1).take(lin).astype(np.float32, copy=False)
+
+
+def _all_finite_or_mask(height: np.ndarray):
+    """True when every height is finite (one reduction), else the (n_x, n_y) finite mask."""
+    with np.errstate(invalid="ignore", over="ignore"):
+        if np.isfinite(np.add.reduce(height, axis=None, dtype=np.float64)):
+            return True
+    return np.isfinite(height)
+
+
+def _fallback_height(height: np.ndarray, finite: np.ndarray) -> float:
+    """The median finite height, or ``DEFAULT_GROUND_Z_M`` when there is none."""
+    return float(np.median(height[finite])) if finite.any() else DEFAULT_GROUND_Z_M
 
 
 @dataclass(frozen=True)
