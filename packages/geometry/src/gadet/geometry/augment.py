@@ -30,12 +30,21 @@ candidate placement is accepted only where the *local* ground model says the gro
    and the object's points are added.
 
 Quotas follow OpenPCDet: ``quotas={"Car": 15}`` tops a scene up to 15 cars, so a frame with 4
-cars gets at most 11 more. Every function takes an ``rng``, never changes its inputs, and returns
+cars gets at most 11 more.
+
+Speed (issue 5). Most candidates fail the footprint test (step 2), which only reads the ground
+model at the footprint samples, so the scene's ground labels and a coarse spatial index of its
+points (:class:`_PointIndex`) are built only when a first candidate gets past steps 2 and 3's
+overlap test; every later point test (step 3's blockers, step 4's ground points, step 5's
+removal) then reads the points of a few index cells instead of the whole frame. The footprint's
+sample grid is cached per object size. Placements, points and draws are those of the direct
+computation, bit for bit (tests/geometry/test_augment.py keeps it as a reference). Every function takes an ``rng``, never changes its inputs, and returns
 the parameters it drew as a frozen dataclass, so that a run can be logged and replayed.
 """
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
@@ -137,25 +146,42 @@ def footprint_samples(boxes: np.ndarray, step_m: float) -> np.ndarray:
     -------
     ndarray of shape (T, S, 2)
     """
-    l, w = float(boxes[0, 3]), float(boxes[0, 4])
-    nx = max(2, int(np.ceil(l / step_m)) + 1)
-    ny = max(2, int(np.ceil(w / step_m)) + 1)
+    x, y = _footprint_xy(boxes, step_m)
+    return np.stack([x, y], axis=2)
+
+
+@functools.lru_cache(maxsize=4096)
+def _footprint_grid(l_m: float, w_m: float, step_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """(1, S) box-frame offsets ``u`` (along l) and ``v`` (across) of the footprint samples."""
+    nx = max(2, int(np.ceil(l_m / step_m)) + 1)
+    ny = max(2, int(np.ceil(w_m / step_m)) + 1)
     u, v = np.meshgrid(
-        np.linspace(-l / 2, l / 2, nx), np.linspace(-w / 2, w / 2, ny), indexing="ij"
+        np.linspace(-l_m / 2, l_m / 2, nx), np.linspace(-w_m / 2, w_m / 2, ny), indexing="ij"
     )
     u, v = u.ravel()[None], v.ravel()[None]
+    u.setflags(write=False)
+    v.setflags(write=False)
+    return u, v
+
+
+def _footprint_xy(boxes: np.ndarray, step_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """(T, S) x and y of :func:`footprint_samples`."""
+    u, v = _footprint_grid(float(boxes[0, 3]), float(boxes[0, 4]), float(step_m))
     c, s = np.cos(boxes[:, 6:7]), np.sin(boxes[:, 6:7])
     x = boxes[:, 0:1] + c * u - s * v
     y = boxes[:, 1:2] + s * u + c * v
-    return np.stack([x, y], axis=2)
+    return x, y
 
 
 def _local_ground(ground, boxes: np.ndarray, *, step_m: float, max_range_m: float) -> np.ndarray:
     """(T,) ground height at each box centre where its whole footprint is ground and flat
     enough, NaN elsewhere."""
-    samples = footprint_samples(boxes, step_m)
-    t, n = samples.shape[:2]
-    xy = np.concatenate([samples.reshape(t * n, 2), boxes[:, :2]])
+    x, y = _footprint_xy(boxes, step_m)
+    t, n = x.shape
+    xy = np.empty((t * n + t, 2))  # the footprint samples, then the centres
+    xy[: t * n, 0] = x.reshape(-1)
+    xy[: t * n, 1] = y.reshape(-1)
+    xy[t * n :] = boxes[:, :2]
     h = np.asarray(ground.height_at(xy), np.float64)
     foot, centre = h[: t * n].reshape(t, n), h[t * n :]
     with np.errstate(invalid="ignore"):
@@ -165,9 +191,7 @@ def _local_ground(ground, boxes: np.ndarray, *, step_m: float, max_range_m: floa
 
 
 def _bottom_height(
-    ground_pts: np.ndarray,
-    gx: np.ndarray,
-    gy: np.ndarray,
+    scene: _Scene,
     box: np.ndarray,
     model_z: float,
     *,
@@ -185,12 +209,117 @@ def _bottom_height(
     column[3] += 2 * FOOTPRINT_MARGIN_M
     column[4] += 2 * FOOTPRINT_MARGIN_M
     column[2], column[5] = model_z, 2.0 * MAX_BOTTOM_SEARCH_M
-    near = ground_pts[_near_mask(gx, gy, column)]
+    near = scene.near_xyz(column, ground=True)
     z = near[points_in_boxes(near, column[None])[:, 0], 2] if len(near) else near[:, 2]
     if len(z) < MIN_GROUND_POINTS:
         return float("nan")
     lo, mid, hi = np.percentile(z, [10, 50, 90])
     return float(mid) if hi - lo <= max_range_m else float("nan")
+
+
+#: Cells of :class:`_PointIndex` hold keys in uint16 (numpy's radix sort): at most 65535 cells.
+_INDEX_MAX_CELLS = 65535
+#: Edge of an index cell, metres (larger when the scene's extent needs it).
+_INDEX_CELL_M = 2.0
+
+
+@dataclass(frozen=True)
+class _PointIndex:
+    """The scene's points grouped by coarse BEV cell, for :func:`_near_mask` queries.
+
+    Cell ``(a, b)`` holds the points with ``clip(floor((x - x0) / cell_m), 0, n_a - 1) == a``
+    (and the same along y); ``order[starts[a * n_b + b] : starts[a * n_b + b + 1]]`` are their
+    indices. A query reads the cells one cell wider than its square on every side, so that float
+    rounding can never leave out a point the exact test would take.
+    """
+
+    order: np.ndarray  # (N,) int64
+    starts: np.ndarray  # (n_a * n_b + 1,) int64
+    x0: float
+    y0: float
+    cell_m: float
+    n_a: int
+    n_b: int
+
+    @staticmethod
+    def build(x: np.ndarray, y: np.ndarray) -> _PointIndex:
+        """Index points by their (finite) coordinates ``x``, ``y`` (N,)."""
+        finite = np.isfinite(x) & np.isfinite(y)
+        if not finite.any():
+            x0 = y0 = 0.0
+            extent = 1.0
+        else:
+            x0, y0 = float(x[finite].min()), float(y[finite].min())
+            extent = max(float(x[finite].max()) - x0, float(y[finite].max()) - y0, 1.0)
+        cell_m = _INDEX_CELL_M
+        while (int(extent / cell_m) + 1) ** 2 > _INDEX_MAX_CELLS:
+            cell_m *= 2.0
+        n_a = n_b = int(extent / cell_m) + 1
+        with np.errstate(invalid="ignore"):
+            a = np.clip(np.floor((x - x0) / cell_m), 0, n_a - 1)
+            b = np.clip(np.floor((y - y0) / cell_m), 0, n_b - 1)
+        # NaN coordinates (never near anything) go to cell 0, where the exact test drops them
+        key = np.nan_to_num(a * n_b + b, nan=0.0).astype(np.uint16)
+        order = np.argsort(key, kind="stable")
+        starts = np.zeros(n_a * n_b + 1, np.int64)
+        np.cumsum(np.bincount(key, minlength=n_a * n_b), out=starts[1:])
+        return _PointIndex(order, starts, x0, y0, cell_m, n_a, n_b)
+
+    def candidates(self, cx: float, cy: float, r: float) -> np.ndarray:
+        """Indices (a superset) of the points within the square ``|x - cx|, |y - cy| <= r``."""
+        a0, a1 = self._span(cx - r, cx + r, self.x0, self.n_a)
+        b0, b1 = self._span(cy - r, cy + r, self.y0, self.n_b)
+        rows = [self.order[self.starts[a * self.n_b + b0] : self.starts[a * self.n_b + b1 + 1]]
+                for a in range(a0, a1 + 1)]
+        return rows[0] if len(rows) == 1 else np.concatenate(rows)
+
+    def _span(self, lo: float, hi: float, origin: float, n: int) -> tuple[int, int]:
+        a0 = int(np.clip(np.floor((lo - origin) / self.cell_m) - 1, 0, n - 1))
+        a1 = int(np.clip(np.floor((hi - origin) / self.cell_m) + 1, 0, n - 1))
+        return a0, a1
+
+
+class _Scene:
+    """The scene's point tests of :func:`sample_ground_truth`, prepared at the first use.
+
+    ``near_xyz(box, ground=...)`` is ``pts[_near_mask(x, y, box)]`` over the scene's ground (or
+    non-ground) points as float32 ``(n, 3)``, and ``near_index(box)`` the indices of all scene
+    points in the box's square in the points' own dtype; only the order of the rows differs from
+    a pass over the whole frame, and no caller depends on it.
+    """
+
+    def __init__(self, points: np.ndarray, ground, tolerance_m: float) -> None:
+        self._points = points
+        self._ground = ground
+        self._tolerance_m = tolerance_m
+        self._ready = False
+
+    def _prepare(self) -> None:
+        p = self._points
+        self.is_ground = np.asarray(self._ground.is_ground(p, tolerance_m=self._tolerance_m), bool)
+        self.xyz = np.ascontiguousarray(p[:, :3], dtype=np.float32)
+        self.x32, self.y32 = self.xyz[:, 0].copy(), self.xyz[:, 1].copy()
+        self.index = _PointIndex.build(self.x32, self.y32)
+        self._ready = True
+
+    def _square(self, box: np.ndarray) -> np.ndarray:
+        if not self._ready:
+            self._prepare()
+        r = 0.5 * float(np.hypot(box[3], box[4])) + 1e-3  # as _near_mask
+        return self.index.candidates(float(box[0]), float(box[1]), r)
+
+    def near_xyz(self, box: np.ndarray, *, ground: bool) -> np.ndarray:
+        """(n, 3) float32: the ground (or non-ground) points within the box's BEV square."""
+        idx = self._square(box)
+        idx = idx[self.is_ground[idx] == ground]
+        idx = idx[_near_mask(self.x32[idx], self.y32[idx], box)]
+        return self.xyz[idx]
+
+    def near_index(self, box: np.ndarray) -> np.ndarray:
+        """Indices of the scene's points within the box's BEV square (their own dtype's test)."""
+        idx = self._square(box)
+        p = self._points
+        return idx[_near_mask(p[idx, 0], p[idx, 1], box)]
 
 
 def _rotate_boxes(box: np.ndarray, angles: np.ndarray) -> np.ndarray:
@@ -287,11 +416,7 @@ def sample_ground_truth(
             f"azimuth_range_rad must be (lo, hi) with hi > lo, got {azimuth_range_rad}"
         )
 
-    nonground = ~np.asarray(ground.is_ground(p, tolerance_m=ground_tolerance_m), bool)
-    blockers = np.ascontiguousarray(p[nonground, :3], dtype=np.float32)
-    bx_, by_ = blockers[:, 0].copy(), blockers[:, 1].copy()
-    ground_pts = np.ascontiguousarray(p[~nonground, :3], dtype=np.float32)
-    gx_, gy_ = ground_pts[:, 0].copy(), ground_pts[:, 1].copy()
+    scene = _Scene(p, ground, ground_tolerance_m)  # labels and index at the first use
     placed_boxes: list[np.ndarray] = []
     placed_index: list[int] = []
     rotations: list[float] = []
@@ -331,13 +456,13 @@ def sample_ground_truth(
                     rejected["overlap"] += 1
                     continue
                 bottom = _bottom_height(
-                    ground_pts, gx_, gy_, cand, float(z0[t]), max_range_m=max_ground_range_m
+                    scene, cand, float(z0[t]), max_range_m=max_ground_range_m
                 )
                 if not np.isfinite(bottom):
                     rejected["ground"] += 1
                     continue
                 cand[2] = bottom + cand[5] / 2
-                near = blockers[_near_mask(bx_, by_, cand)]
+                near = scene.near_xyz(cand, ground=False)
                 if len(near) and points_in_boxes(near, cand[None]).any():
                     rejected["occupied"] += 1
                     continue
@@ -352,17 +477,17 @@ def sample_ground_truth(
     k = len(placed_boxes)
     new_boxes = np.array(placed_boxes, np.float32).reshape(k, 7)
     if k:
-        px, py = np.ascontiguousarray(p[:, 0]), np.ascontiguousarray(p[:, 1])
         remove = np.zeros(len(p), bool)
         for box in np.asarray(placed_boxes):
-            idx = np.flatnonzero(_near_mask(px, py, box))
+            idx = scene.near_index(box)
             if len(idx):
                 remove[idx[points_in_boxes(p[idx, :3], box[None])[:, 0]]] = True
         pasted = [
             _to_scene(np.asarray(database_points[i], np.float32), box)
             for i, box in zip(placed_index, placed_boxes, strict=True)
         ]
-        out_points = np.vstack([p[~remove].astype(np.float32), *pasted])
+        kept = np.compress(~remove, p, axis=0).astype(np.float32, copy=False)
+        out_points = np.vstack([kept, *pasted])
         n_removed = int(remove.sum())
         n_added = sum(len(x) for x in pasted)
     else:
