@@ -150,3 +150,9 @@ def test_axis_aligned_crop_equals_the_general_crop_bit_for_bit():
     assert fast.shape == (k, 5 * 49)
     assert torch.equal(fast, general)
     assert ops.crop_bev_axis_aligned(fmap, boxes_aa[:0], **geometry).shape == (0, 5 * 49)
+    # split across batch entries (one per thread): the same values, padding included (257 = 2 *
+    # 128 + 1 and 3 * 86 - 1), and fewer boxes than parts falls back to one call
+    for parts in (2, 3, 300):
+        split = ops.crop_bev_axis_aligned_parts(fmap, boxes_aa, parts=parts, **geometry)
+        assert len(split) == (parts if parts < k else 1)
+        assert torch.equal(torch.cat(split), general)

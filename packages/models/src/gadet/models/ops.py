@@ -503,6 +503,7 @@ def crop_bev_axis_aligned(
     the grid is written once in its final layout. With yaw 0, ``cos = 1`` and ``sin = 0``
     exactly, so every position is the same float as :func:`crop_bev`'s.
 
+
     Parameters
     ----------
     features : Tensor of shape (1, C, X', Y')
@@ -528,3 +529,62 @@ def crop_bev_axis_aligned(
     ).reshape(1, size * size, k, 2)
     out = F.grid_sample(features, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
     return out.reshape(c * size * size, k).t()
+
+
+def crop_bev_axis_aligned_parts(
+    features: torch.Tensor,
+    boxes_aa: torch.Tensor,
+    *,
+    origin_xy_m: tuple[float, float],
+    cell_size_m: float,
+    size: int = 7,
+    parts: int = 2,
+) -> list[torch.Tensor]:
+    """:func:`crop_bev_axis_aligned` in ``parts`` consecutive slices of the boxes, in parallel.
+
+    PyTorch's CPU ``grid_sample`` runs the entries of a batch in parallel but one entry on one
+    thread. Here the boxes are split into ``parts`` batch entries of one call over the same
+    (expanded, not copied) map, so with ``parts`` = the intra-op threads the RPN's tens of
+    thousands of anchor crops use every core (about 1.8x on 2 cores). Each part comes back as
+    the same kind of transposed view as :func:`crop_bev_axis_aligned`'s, which a Linear layer
+    reads without a copy (a copy to one ``(K, C*S*S)`` tensor would cost as much as the
+    parallelism saves).
+
+    Returns
+    -------
+    list of Tensor of shape (K_i, C * S * S)
+        ``sum(K_i) = K``; ``torch.cat`` of them equals :func:`crop_bev_axis_aligned` bit for bit.
+    """
+    k = boxes_aa.shape[0]
+    if parts <= 1 or k < parts:
+        return [
+            crop_bev_axis_aligned(
+                features, boxes_aa, origin_xy_m=origin_xy_m, cell_size_m=cell_size_m, size=size
+            )
+        ]
+    c = features.shape[1]
+    n_x, n_y = features.shape[2], features.shape[3]
+    kp = -(-k // parts)
+    steps = (torch.arange(size, dtype=boxes_aa.dtype, device=boxes_aa.device) + 0.5) / size - 0.5
+    x = boxes_aa[:, 0, None] + steps[None, :] * boxes_aa[:, 3, None]
+    y = boxes_aa[:, 1, None] + steps[None, :] * boxes_aa[:, 4, None]
+    gx = ((x - origin_xy_m[0]) / (cell_size_m * n_x) * 2 - 1).t()  # (S, K)
+    gy = ((y - origin_xy_m[1]) / (cell_size_m * n_y) * 2 - 1).t()
+    # (S, K) -> (parts, S, kp), padded: box p * kp + i is entry p's box i
+    gx = F.pad(gx, (0, kp * parts - k)).reshape(size, parts, kp).transpose(0, 1)
+    gy = F.pad(gy, (0, kp * parts - k)).reshape(size, parts, kp).transpose(0, 1)
+    grid = torch.stack(
+        [
+            gy[:, None, :, :].expand(parts, size, size, kp),
+            gx[:, :, None, :].expand(parts, size, size, kp),
+        ],
+        dim=-1,
+    ).reshape(parts, size * size, kp, 2)
+    out = F.grid_sample(
+        features.expand(parts, -1, -1, -1),
+        grid,
+        mode="bilinear",
+        padding_mode="zeros",
+        align_corners=False,
+    ).reshape(parts, c * size * size, kp)
+    return [out[p, :, : min(kp, k - p * kp)].t() for p in range(parts) if p * kp < k]

@@ -28,6 +28,9 @@ from torch import nn
 
 from gadet.models import ops
 
+#: Anchors scored at once from which the crops are split across the intra-op threads.
+_PARALLEL_CROPS = 2048
+
 # Anchor labels
 NEGATIVE = 0
 POSITIVE = 1
@@ -244,14 +247,16 @@ class RegionProposalNetwork(nn.Module):
         origin_xy_m: tuple[float, float],
         cell_size_m: float,
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        crops = ops.crop_bev_axis_aligned(
-            features,
-            anchors_aa,
-            origin_xy_m=origin_xy_m,
-            cell_size_m=cell_size_m,
-            size=self.crop_size,
-        )
-        h = self.trunk(crops)
+        geometry = {"origin_xy_m": origin_xy_m, "cell_size_m": cell_size_m, "size": self.crop_size}
+        # one grid_sample batch entry per thread (ops.crop_bev_axis_aligned_parts): not in an
+        # exported graph, whose anchor count is symbolic, nor for the mini-batch scored with grad
+        if torch.compiler.is_exporting() or anchors_aa.shape[0] < _PARALLEL_CROPS:
+            h = self.trunk(ops.crop_bev_axis_aligned(features, anchors_aa, **geometry))
+        else:
+            parts = ops.crop_bev_axis_aligned_parts(
+                features, anchors_aa, parts=torch.get_num_threads(), **geometry
+            )
+            h = torch.cat([self.trunk(crops) for crops in parts])
         return self.objectness(h)[:, 0], self.offsets(h)
 
     def select(
