@@ -31,6 +31,7 @@ import numpy as np
 import torch
 from scipy import ndimage
 
+from gadet.geometry._jit import numba_enabled
 from gadet.geometry.grid import BevGrid
 from gadet.models.batch import Batch
 
@@ -397,7 +398,9 @@ def fill_nearest(height: np.ndarray) -> np.ndarray:
 
     The same array as ``GroundSurface(grid, height).fill(np.inf).height`` (the same feature
     transform, so the same cell wins a tie), without the distances, which an infinite fill
-    never reads.
+    never reads. Where numba is installed (:func:`gadet.geometry._jit.numba_enabled`) the
+    transform is the compiled twin of SciPy's in :mod:`gadet.models.data._kernels` (about twice
+    as fast, the same cells bit for bit).
 
     Parameters
     ----------
@@ -412,6 +415,15 @@ def fill_nearest(height: np.ndarray) -> np.ndarray:
     invalid = np.isnan(height)
     if not invalid.any() or invalid.all():
         return height.copy()
+    if numba_enabled():
+        from gadet.models.data import _kernels  # imports numba
+
+        ii = np.empty(height.shape, np.int64)
+        jj = np.empty(height.shape, np.int64)
+        _kernels.feature_transform(invalid, ii, jj)
+        out = np.empty(height.shape, np.float32)
+        _kernels.fill_from_features(height, ii, jj, out)
+        return out
     ii, jj = ndimage.distance_transform_edt(invalid, return_distances=False, return_indices=True)
     lin = ii * height.shape[1]
     lin += jj

@@ -1,0 +1,125 @@
+"""Compiled kernels of the frame encoder (numba; see :mod:`gadet.geometry._jit`).
+
+:func:`fill_nearest` is the nearest-valid-cell fill of the ground surface, the encoder's most
+expensive step in numpy (``scipy.ndimage.distance_transform_edt`` with indices: about 10 ms per
+frame at 500 x 300 cells). It is the same algorithm as SciPy's ``NI_EuclideanFeatureTransform``
+(Maurer, Qi and Raghavan, "A linear time algorithm for computing exact Euclidean distance
+transforms of binary images in arbitrary dimensions", IEEE PAMI 25, 2003) written out for two
+dimensions, with the same tests in the same order, so every cell takes the same nearest valid cell, ties
+included (SciPy evaluates them in float64 on integers below 2**30, which is exact, as the int64
+arithmetic here is); tests/models/test_data.py compares it with SciPy.
+
+This module imports numba; the encoder imports it only when
+:func:`gadet.geometry._jit.numba_enabled`.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+_njit = numba.njit(cache=True, nogil=True)
+
+
+@_njit
+def _column_pass(invalid, ft0):
+    """SciPy's pass along axis 0: each cell's nearest valid cell in its own column.
+
+    Along one line every feature lies on the line, so SciPy's lower envelope keeps them all and
+    its walk takes the nearer of the valid cells just before and just after, the one before on a
+    tie: ``ft0[i, j]`` is that row (-1 where the column has no valid cell). Row-major sweeps.
+    """
+    n0, n1 = invalid.shape
+    last = np.full(n1, -1, np.int64)
+    for i in range(n0):
+        for j in range(n1):
+            if not invalid[i, j]:
+                last[j] = i
+            ft0[i, j] = last[j]
+    last[:] = -1
+    for i in range(n0 - 1, -1, -1):
+        for j in range(n1):
+            if not invalid[i, j]:
+                last[j] = i
+            before = ft0[i, j]
+            after = last[j]
+            if before < 0 or (after >= 0 and i - before > after - i):
+                ft0[i, j] = after
+
+
+@_njit
+def _row_pass(rows, i, g, out0, out1):
+    """SciPy's ``_VoronoiFT`` along axis 1 on row ``i``: ``rows[j]`` is the column pass's row of
+    column j's feature (its column is j), -1 for none; the result goes to ``out0, out1``."""
+    n = rows.shape[0]
+    m = -1
+    for j in range(n):
+        if rows[j] >= 0:
+            t = rows[j] - i
+            w_r = t * t
+            while m >= 1:
+                i1 = g[m]
+                i2 = g[m - 1]
+                a = i1 - i2
+                b = j - i1
+                c = a + b
+                tu = rows[i2] - i
+                tv = rows[i1] - i
+                if c * tv * tv - b * tu * tu - a * w_r - a * b * c <= 0:
+                    break
+                m -= 1
+            m += 1
+            g[m] = j
+    if m < 0:  # no valid cell at all: SciPy leaves the row as it is
+        for j in range(n):
+            out0[j] = rows[j]
+            out1[j] = j
+        return
+    top = m
+    m = 0
+    for j in range(n):
+        k = g[m]
+        t0 = rows[k] - i
+        t1 = k - j
+        delta1 = t0 * t0 + t1 * t1
+        while m < top:
+            k = g[m + 1]
+            t0 = rows[k] - i
+            t1 = k - j
+            delta2 = t0 * t0 + t1 * t1
+            if delta1 <= delta2:
+                break
+            delta1 = delta2
+            m += 1
+        k = g[m]
+        out0[j] = rows[k]
+        out1[j] = k
+
+
+@_njit
+def feature_transform(invalid, ft0, ft1):
+    """``distance_transform_edt(invalid, return_indices=True)``'s indices, into ``ft0, ft1``.
+
+    Parameters
+    ----------
+    invalid : ndarray of shape (n0, n1), bool
+        True where a cell needs a feature (SciPy's non-zero input); at least one is False.
+    ft0, ft1 : ndarray of shape (n0, n1), int64
+        Output: the row and column of each cell's nearest valid cell.
+    """
+    n0, n1 = invalid.shape
+    _column_pass(invalid, ft0)
+    g = np.empty(n1, np.int64)
+    rows = np.empty(n1, np.int64)
+    for i in range(n0):
+        rows[:] = ft0[i]
+        _row_pass(rows, i, g, ft0[i], ft1[i])
+
+
+@_njit
+def fill_from_features(height, ft0, ft1, out):
+    """``out[i, j] = height[ft0[i, j], ft1[i, j]]``."""
+    n0, n1 = height.shape
+    for i in range(n0):
+        for j in range(n1):
+            out[i, j] = height[ft0[i, j], ft1[i, j]]
