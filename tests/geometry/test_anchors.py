@@ -123,3 +123,32 @@ def test_cached_lattice_matches_the_direct_computation_and_stays_private():
     first.boxes[:, 2] = 99.0  # a caller's edit must not leak into the next frame
     again = generate_anchors(points, GRID, ground, SIZES, min_points=2)
     np.testing.assert_allclose(again.boxes[:, 2], -1.7 + boxes[:, 5] / 2, atol=1e-5)
+
+
+def test_given_counts_and_heights_change_nothing():
+    """generate_anchors(cell_counts=, ground_height=) as the encoder calls it (the BEV's counts,
+    the filled surface) gives the anchors of the default path, bit for bit."""
+    from gadet.geometry.bev import bev_features_and_counts
+
+    rng = np.random.default_rng(2)
+    pts = np.c_[rng.uniform([0, -4], [10, 4], (3000, 2)), rng.uniform(-2, 1, 3000),
+                np.zeros(3000)].astype(np.float32)
+    pts[:40, 0] += 20.0  # some outside the grid
+    surface = estimate_ground_surface(pts, GRID, window_m=0.5)
+    _, counts = bev_features_and_counts(pts, GRID, surface)
+    for min_points in (0, 1, 3):
+        ref = generate_anchors(pts, GRID, surface, SIZES, min_points=min_points)
+        got = generate_anchors(pts, GRID, surface, SIZES, min_points=min_points,
+                               cell_counts=counts, ground_height=surface.height_grid(GRID))
+        np.testing.assert_array_equal(got.boxes, ref.boxes)
+        np.testing.assert_array_equal(got.keep, ref.keep)
+        np.testing.assert_array_equal(got.class_index, ref.class_index)
+    boxes, _ = anchor_lattice(GRID, SIZES)
+    z = surface.height_grid(GRID)[
+        np.clip(np.floor((boxes[:, 0] - GRID.x_min_m) / 0.1), 0, 99).astype(int),
+        np.clip(np.floor((boxes[:, 1] - GRID.y_min_m) / 0.1), 0, 79).astype(int)]
+    np.testing.assert_array_equal(ref.boxes[:, 2], z + 0.5 * boxes[:, 5])
+    np.testing.assert_array_equal(
+        ref.keep, footprint_counts(boxes, point_count_integral(pts, GRID), GRID) >= 3)
+    with pytest.raises(ValueError, match="cell_counts"):
+        generate_anchors(pts, GRID, surface, SIZES, cell_counts=counts[:-1])

@@ -331,3 +331,149 @@ def test_each_rejection_reason(target_xy, reason):
     )
     assert len(par.names) == 0 and len(b2) == 1
     assert par.n_tries == 5 and par.n_rejected[reason] == 5
+
+
+def _reference_sample_ground_truth(points, boxes, names, ground, db_points, db_boxes, db_names, *,
+                                   quotas, min_points, rng, tries_per_object=8):
+    """The whole-frame passes that sample_ground_truth replaced (its code before issue 5)."""
+    from gadet.geometry.augment import (
+        DEFAULT_GROUND_TOLERANCE_M,
+        DEFAULT_MAX_GROUND_RANGE_M,
+        FOOTPRINT_MARGIN_M,
+        MAX_BOTTOM_SEARCH_M,
+        MIN_GROUND_POINTS,
+        _local_ground,
+        _near_mask,
+        _rotate_boxes,
+        _to_scene,
+    )
+    from gadet.geometry.boxes import wrap_angle
+
+    p, b = np.asarray(points), np.asarray(boxes)
+    db_boxes = np.asarray(db_boxes, np.float64)
+    nonground = ~ground.is_ground(p, tolerance_m=DEFAULT_GROUND_TOLERANCE_M)
+    blockers = np.ascontiguousarray(p[nonground, :3], dtype=np.float32)
+    ground_pts = np.ascontiguousarray(p[~nonground, :3], dtype=np.float32)
+    placed, index, rotations, heights = [], [], [], []
+    taken = b.astype(np.float64)
+    for cls in sorted(quotas):
+        need = quotas[cls] - sum(n == cls for n in names)
+        pool = np.array([i for i, n in enumerate(db_names)
+                         if n == cls and len(db_points[i]) >= min_points], np.int64)
+        if need <= 0 or len(pool) == 0:
+            continue
+        placed_cls = 0
+        for i in rng.permutation(pool):
+            if placed_cls >= need:
+                break
+            src = db_boxes[i]
+            az = rng.uniform(-np.pi, np.pi, tries_per_object)
+            angles = wrap_angle(az - np.arctan2(src[1], src[0]))
+            cands = _rotate_boxes(src, angles)
+            z0 = _local_ground(ground, cands, step_m=0.2, max_range_m=DEFAULT_MAX_GROUND_RANGE_M)
+            for t in range(tries_per_object):
+                if not np.isfinite(z0[t]):
+                    continue
+                cand = cands[t].copy()
+                if len(taken) and iou_bev(cand[None], taken).max() > 0.0:
+                    continue
+                column = cand.copy()
+                column[3:5] += 2 * FOOTPRINT_MARGIN_M
+                column[2], column[5] = z0[t], 2.0 * MAX_BOTTOM_SEARCH_M
+                near = ground_pts[_near_mask(ground_pts[:, 0], ground_pts[:, 1], column)]
+                z = near[points_in_boxes(near, column[None])[:, 0], 2]
+                if len(z) < MIN_GROUND_POINTS:
+                    continue
+                lo, mid, hi = np.percentile(z, [10, 50, 90])
+                if hi - lo > DEFAULT_MAX_GROUND_RANGE_M:
+                    continue
+                cand[2] = mid + cand[5] / 2
+                near = blockers[_near_mask(blockers[:, 0], blockers[:, 1], cand)]
+                if len(near) and points_in_boxes(near, cand[None]).any():
+                    continue
+                placed.append(cand)
+                index.append(int(i))
+                rotations.append(float(angles[t]))
+                heights.append(float(mid))
+                taken = np.vstack([taken, cand[None]])
+                placed_cls += 1
+                break
+    remove = np.zeros(len(p), bool)
+    for box in placed:
+        idx = np.flatnonzero(_near_mask(p[:, 0], p[:, 1], box))
+        remove[idx[points_in_boxes(p[idx, :3], box[None])[:, 0]]] = True
+    pasted = [_to_scene(np.asarray(db_points[i], np.float32), box)
+              for i, box in zip(index, placed, strict=True)]
+    out = np.vstack([p[~remove].astype(np.float32), *pasted])
+    return out, np.array(placed, np.float32).reshape(-1, 7), index, rotations, heights
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_sampling_matches_the_whole_frame_reference(seed):
+    """The lazily built labels and point index change nothing: the same placements, heights,
+    points (in the same order) and rng stream as whole-frame passes."""
+    points, boxes, names = sloped_scene()
+    ground = estimate_ground_surface(points, BevGrid(x_min_m=-30, x_max_m=30, cell_size_m=0.2))
+    db_pts, db_boxes, db_names = car_database()
+    rng_a, rng_b = np.random.default_rng(seed), np.random.default_rng(seed)
+    p, b, _, par = sample_ground_truth(points, boxes, names, ground, db_pts, db_boxes, db_names,
+                                       quotas={"Car": 12}, min_points=10, rng=rng_a)
+    ref_p, ref_b, ref_i, ref_r, ref_h = _reference_sample_ground_truth(
+        points, boxes, names, ground, db_pts, db_boxes, db_names, quotas={"Car": 12},
+        min_points=10, rng=rng_b)
+    assert len(ref_i) > 0  # the case exercises placement, not only rejection
+    np.testing.assert_array_equal(p, ref_p)
+    np.testing.assert_array_equal(par.boxes, ref_b)
+    np.testing.assert_array_equal(b[len(boxes):], ref_b)
+    assert par.database_index.tolist() == ref_i
+    assert par.rotation_rad.tolist() == ref_r and par.ground_height_m.tolist() == ref_h
+    assert rng_a.random() == rng_b.random()
+
+
+def test_point_index_candidates_hold_every_point_of_the_square():
+    from gadet.geometry.augment import _near_mask, _PointIndex
+
+    rng = np.random.default_rng(4)
+    x = rng.uniform(-80, 80, 5000).astype(np.float32)
+    y = rng.uniform(-40, 40, 5000).astype(np.float32)
+    x[:5], y[5:8] = np.nan, np.inf  # never near anything, never in the way
+    index = _PointIndex.build(x, y)
+    for _ in range(200):
+        box = np.array([*rng.uniform([-90, -50], [90, 50]), 0, *rng.uniform(0.3, 6, 2), 1, 0])
+        r = 0.5 * float(np.hypot(box[3], box[4])) + 1e-3
+        cand = index.candidates(float(box[0]), float(box[1]), r)
+        assert len(np.unique(cand)) == len(cand)
+        exact = np.flatnonzero(_near_mask(x, y, box))
+        assert np.isin(exact, cand).all()
+    empty = _PointIndex.build(np.zeros(0, np.float32), np.zeros(0, np.float32))
+    assert len(empty.candidates(0.0, 0.0, 5.0)) == 0
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_flip_rotate_scale_is_the_three_steps_bit_for_bit(dtype):
+    from gadet.geometry.augment import flip_rotate_scale
+
+    pts = np.random.default_rng(0).normal(0, 20, (500, 4)).astype(dtype)
+    bxs = np.array([[5, 2, -1, 4, 2, 1.5, 0.5], [-3, 8, -1, 0.8, 0.6, 1.7, -2.9]], dtype)
+    keep = pts.copy()
+    for seed in range(6):
+        for flip_p in (0.0, 0.5, 1.0):
+            a, b = np.random.default_rng(seed), np.random.default_rng(seed)
+            p1, b1, prm = flip_rotate_scale(pts, bxs, rng=a, flip_p=flip_p, max_angle_rad=0.8,
+                                            min_factor=0.9, max_factor=1.1)
+            p2, b2, f = random_flip(pts, bxs, rng=b, p=flip_p)
+            p2, b2, r = random_rotation(p2, b2, rng=b, max_angle_rad=0.8)
+            p2, b2, s = random_scale(p2, b2, rng=b, min_factor=0.9, max_factor=1.1)
+            assert p1.dtype == p2.dtype and b1.dtype == b2.dtype
+            np.testing.assert_array_equal(p1, p2)
+            np.testing.assert_array_equal(b1, b2)
+            assert (prm.flip, prm.rotation, prm.scale) == (f, r, s)
+            assert a.random() == b.random()
+    np.testing.assert_array_equal(pts, keep)
+    e_p, e_b, _ = flip_rotate_scale(np.zeros((0, 4), dtype), np.zeros((0, 7), dtype),
+                                    rng=np.random.default_rng(0), flip_p=0.5, max_angle_rad=1.0,
+                                    min_factor=1.0, max_factor=1.0)
+    assert e_p.shape == (0, 4) and e_b.shape == (0, 7)
+    with pytest.raises(ValueError, match="min_factor"):
+        flip_rotate_scale(pts, bxs, rng=np.random.default_rng(0), flip_p=0.5, max_angle_rad=1.0,
+                          min_factor=1.2, max_factor=1.1)

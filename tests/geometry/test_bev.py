@@ -75,3 +75,60 @@ def test_real_frame_with_the_surface():
     occupied = f[5] > 0
     assert (f[0][occupied] > 0).mean() > 0.7
     assert (f[2][occupied] > 0).mean() > 0.05
+
+
+def _reference_bev(points, grid, ground, slice_min_m=-0.2, slice_max_m=2.3, n_slices=5):
+    """bev_features before issue 5: a second binning in height_at, maximum.at in float64
+    fractions, the density from log1p over the whole grid."""
+    from gadet.geometry.ground import _cells
+
+    p = np.asarray(points, np.float32)
+    n_x, n_y = grid.shape
+    n_cells = n_x * n_y
+    out = np.zeros((n_slices + 1, n_x, n_y), dtype=np.float32)
+    i, j, _, outside = _cells(p, grid)
+    inside = ~outside
+    if not inside.any():
+        return out
+    p, i, j = p[inside], i[inside], j[inside]
+    lin = i.astype(np.int64) * n_y + j
+    h_ground = np.asarray(ground.height_at(p[:, :2]), dtype=np.float32)
+    missing = np.isnan(h_ground)
+    if missing.any():
+        filled = np.asarray(ground.height_grid(grid), dtype=np.float32).reshape(-1)
+        h_ground = np.where(missing, filled[lin], h_ground)
+    thickness = (slice_max_m - slice_min_m) / n_slices
+    rel = (p[:, 2] - h_ground - np.float32(slice_min_m)) / np.float32(thickness)
+    in_range = (rel >= 0) & (rel < n_slices)
+    rel, lin = rel[in_range], lin[in_range]
+    k = np.floor(rel).astype(np.int64)
+    np.maximum.at(out[:n_slices].reshape(-1), k * n_cells + lin, (rel - k).astype(np.float32))
+    counts = np.bincount(lin, minlength=n_cells).astype(np.float32)
+    out[n_slices] = np.minimum(1.0, np.log1p(counts) / np.log(16.0)).reshape(n_x, n_y)
+    return out
+
+
+def test_matches_the_direct_computation_bit_for_bit():
+    """The one-binning path (the surface read in each point's own cell, the density table)
+    equals the direct computation, on a real frame with the surface (unfilled: some heights
+    fall back to the filled grid) and with a plane; the counts are the binned points'."""
+    from gadet.geometry.bev import bev_features_and_counts
+    from gadet.geometry.ground import GroundSurface
+
+    pts = np.fromfile(DATA / "kitti_object/training/velodyne/000001.bin", np.float32)
+    pts = pts.reshape(-1, 4)
+    grid = BevGrid(cell_size_m=0.2)
+    surface = estimate_ground_surface(pts, grid)
+    holes = GroundSurface(grid, np.where(np.arange(grid.shape[1]) % 7 == 0, np.nan,
+                                         surface.height).astype(np.float32))
+    dense = np.repeat(pts[:50], 40, axis=0)  # cells with far more than 16 points
+    for cloud in (pts, np.vstack([pts, dense])):
+        for ground in (surface, holes, PlaneGround.horizontal(-1.7)):
+            f, counts = bev_features_and_counts(cloud, grid, ground)
+            np.testing.assert_array_equal(f, _reference_bev(cloud, grid, ground))
+            assert counts.shape == grid.shape and counts.dtype == np.int64
+    from gadet.geometry.anchors import point_count_integral
+
+    table = point_count_integral(pts, grid)
+    _, counts = bev_features_and_counts(pts, grid, surface)
+    np.testing.assert_array_equal(np.cumsum(np.cumsum(counts, 0), 1), table[1:, 1:])

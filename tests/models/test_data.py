@@ -312,3 +312,89 @@ def test_module_train_with_flip_rotation_scale(tmp_path):
         torch.testing.assert_close(ratio, torch.full_like(ratio, ratio.mean().item()))
         assert not torch.equal(b.points[0, :n], r.points[0, :n])
         torch.testing.assert_close(b.points[0, :n, 3], r.points[0, :n, 3])
+
+
+def _masks(rng):
+    """Random masks of many sizes and densities, and lattices (many exact ties)."""
+    for k in range(60):
+        n0, n1 = (int(v) for v in rng.integers(1, 40, 2))
+        invalid = rng.random((n0, n1)) > rng.choice([0.01, 0.1, 0.5, 0.9])
+        if k % 3 == 0:
+            invalid = np.ones((n0, n1), bool)
+            invalid[:: int(rng.integers(1, 5)), :: int(rng.integers(1, 5))] = False
+        if invalid.all():
+            invalid[0, -1] = False
+        yield invalid
+
+
+def test_compiled_feature_transform_is_scipys():
+    """The numba twin picks the very cells SciPy's transform picks, ties included."""
+    pytest.importorskip("numba")
+    from scipy import ndimage
+
+    from gadet.models.data import _kernels
+
+    rng = np.random.default_rng(0)
+    for invalid in _masks(rng):
+        ii, jj = ndimage.distance_transform_edt(invalid, return_distances=False,
+                                                return_indices=True)
+        got0, got1 = np.empty(invalid.shape, np.int64), np.empty(invalid.shape, np.int64)
+        _kernels.feature_transform(invalid, got0, got1)
+        np.testing.assert_array_equal(got0, ii)
+        np.testing.assert_array_equal(got1, jj)
+
+
+@pytest.mark.parametrize("compiled", ["0", "1"])
+def test_fill_nearest_is_the_surface_fill(compiled, monkeypatch):
+    """fill_nearest == GroundSurface.fill(np.inf).height, on both paths; all-valid and all-empty
+    grids come back as copies."""
+    from gadet.geometry import _jit
+    from gadet.geometry.ground import GroundSurface
+    from gadet.models.data.encoder import fill_nearest
+
+    if compiled == "1":
+        pytest.importorskip("numba")
+    monkeypatch.setenv("GADET_NUMBA", compiled)
+    _jit.numba_enabled.cache_clear()
+    try:
+        rng = np.random.default_rng(1)
+        for invalid in _masks(rng):
+            grid = BevGrid(0.0, invalid.shape[0] * 0.5, 0.0, invalid.shape[1] * 0.5, -3, 3, 0.5)
+            height = rng.normal(-1.7, 0.3, invalid.shape).astype(np.float32)
+            height[invalid] = np.nan
+            ref = GroundSurface(grid, height).fill(np.inf).height
+            got = fill_nearest(height)
+            assert got.dtype == np.float32 and got is not height
+            np.testing.assert_array_equal(got, ref)
+        full = np.zeros((3, 4), np.float32)
+        assert fill_nearest(full) is not full and (fill_nearest(full) == 0).all()
+        assert np.isnan(fill_nearest(np.full((3, 4), np.nan, np.float32))).all()
+    finally:
+        _jit.numba_enabled.cache_clear()
+
+
+def test_encode_equals_the_direct_composition():
+    """encode (the filled heights handed on, one binning) == the stages called one by one with
+    the ground model asked each time, on a frame with empty cells to fill."""
+    from gadet.geometry.anchors import generate_anchors
+    from gadet.geometry.bev import bev_features
+    from gadet.geometry.ground import GroundSurface, estimate_ground_surface
+
+    rng = np.random.default_rng(3)
+    points, boxes, names = tiny_frame(rng, n_ground=150)
+    enc = FrameEncoder(grid=TINY_GRID, classes=("Car", "Pedestrian", "Cyclist"),
+                       anchor_sizes=SIZES)
+    e = enc.encode(points, boxes, names)
+    pts = enc.crop_points(points)
+    surface = estimate_ground_surface(pts, TINY_GRID, window_m=enc.window_m)
+    assert surface.valid.mean() < 0.9  # the fill has work to do
+    model = GroundSurface(TINY_GRID, surface.fill(np.inf).height)
+    np.testing.assert_array_equal(e.ground_height, model.height_grid(TINY_GRID))
+    np.testing.assert_array_equal(e.bev, bev_features(pts, TINY_GRID, model))
+    a = generate_anchors(pts, TINY_GRID, model, enc.anchor_sizes)
+    np.testing.assert_array_equal(e.anchors, a.boxes)
+    np.testing.assert_array_equal(e.anchor_valid, a.keep)
+    np.testing.assert_array_equal(e.anchor_class, a.class_index)
+    keep = ((points[:, 0] >= -10) & (points[:, 0] < 10) & (points[:, 1] >= -10)
+            & (points[:, 1] < 10) & (points[:, 2] >= -3) & (points[:, 2] < 3))
+    np.testing.assert_array_equal(e.points, points[keep])
