@@ -190,6 +190,54 @@ def _local_ground(ground, boxes: np.ndarray, *, step_m: float, max_range_m: floa
     return np.where(ok, centre, np.nan)
 
 
+#: Fewest database objects tested together (see sample_ground_truth's loop).
+_MIN_CHUNK = 4
+
+
+def _rotate_boxes_many(boxes: np.ndarray, angles: np.ndarray) -> np.ndarray:
+    """(C, T, 7): each of ``boxes`` (C, 7) turned about the sensor's z axis by its ``angles``
+    (C, T); row ``k`` is ``_rotate_boxes(boxes[k], angles[k])`` bit for bit."""
+    b = boxes.astype(np.float64)
+    out = np.repeat(b[:, None, :], angles.shape[1], axis=1)
+    c, s = np.cos(angles), np.sin(angles)
+    out[..., 0] = c * b[:, 0:1] - s * b[:, 1:2]
+    out[..., 1] = s * b[:, 0:1] + c * b[:, 1:2]
+    out[..., 6] = wrap_angle(b[:, 6:7] + angles)
+    return out
+
+
+def _local_ground_many(
+    ground, cands: np.ndarray, *, step_m: float, max_range_m: float
+) -> np.ndarray:
+    """(C, T): :func:`_local_ground` of each object's candidates ``cands[k]`` (T, 7), every
+    footprint of every object read in one ``height_at``.
+
+    The footprint test per candidate is ``isfinite(centre) and max - min <= max_range_m`` over
+    its samples: NaN (and an infinite height) in a footprint makes ``max - min`` NaN or
+    infinite, so this is :func:`_local_ground`'s "all finite and flat enough".
+    """
+    n_obj, n_try = cands.shape[:2]
+    xs, ys = [], []
+    for boxes in cands:
+        x, y = _footprint_xy(boxes, step_m)
+        xs.append(x.reshape(-1))
+        ys.append(y.reshape(-1))
+    sizes = np.array([len(x) // n_try for x in xs], np.int64)  # samples per footprint
+    n_samples = int(sizes.sum()) * n_try
+    xy = np.empty((n_samples + n_obj * n_try, 2))  # all footprint samples, then the centres
+    xy[:n_samples, 0] = np.concatenate(xs)
+    xy[:n_samples, 1] = np.concatenate(ys)
+    xy[n_samples:] = cands[:, :, :2].reshape(-1, 2)
+    h = np.asarray(ground.height_at(xy), np.float64)
+    foot, centre = h[:n_samples], h[n_samples:]
+    starts = np.zeros(n_obj * n_try, np.int64)
+    np.cumsum(np.repeat(sizes, n_try)[:-1], out=starts[1:])
+    with np.errstate(invalid="ignore"):
+        spread = np.maximum.reduceat(foot, starts) - np.minimum.reduceat(foot, starts)
+        ok = np.isfinite(centre) & (spread <= max_range_m)
+    return np.where(ok, centre, np.nan).reshape(n_obj, n_try)
+
+
 def _bottom_height(
     scene: _Scene,
     box: np.ndarray,
@@ -435,44 +483,59 @@ def sample_ground_truth(
         if need <= 0 or len(pool) == 0:
             continue
         placed_cls = 0
-        for i in rng.permutation(pool):
-            if placed_cls >= need:
-                break
-            src = db_boxes[i]
+        order = rng.permutation(pool)
+        pos = 0  # objects of ``order`` visited so far
+        while pos < len(order) and placed_cls < need:
+            # The objects are tested a chunk at a time: their azimuths are drawn together (the
+            # same numbers as one draw per object) and their footprints read in one look-up.
+            chunk = order[pos : pos + max(_MIN_CHUNK, 2 * (need - placed_cls))]
+            before = rng.bit_generator.state
             # every try's azimuth is drawn up front, so the draws do not depend on the scene
-            azimuths = rng.uniform(lo, hi, tries_per_object)
-            angles = wrap_angle(azimuths - np.arctan2(src[1], src[0]))
-            cands = _rotate_boxes(src, angles)
-            z0 = _local_ground(
-                ground, cands, step_m=footprint_step_m, max_range_m=max_ground_range_m
+            azimuths = rng.uniform(lo, hi, (len(chunk), tries_per_object))
+            srcs = db_boxes[chunk]
+            angles = wrap_angle(azimuths - np.arctan2(srcs[:, 1:2], srcs[:, 0:1]))
+            all_cands = _rotate_boxes_many(srcs, angles)
+            all_z0 = _local_ground_many(
+                ground, all_cands, step_m=footprint_step_m, max_range_m=max_ground_range_m
             )
-            for t in range(tries_per_object):
-                n_tries += 1
-                if not np.isfinite(z0[t]):
-                    rejected["ground"] += 1
-                    continue
-                cand = cands[t].copy()
-                if len(taken) and iou_bev(cand[None], taken).max() > 0.0:
-                    rejected["overlap"] += 1
-                    continue
-                bottom = _bottom_height(
-                    scene, cand, float(z0[t]), max_range_m=max_ground_range_m
-                )
-                if not np.isfinite(bottom):
-                    rejected["ground"] += 1
-                    continue
-                cand[2] = bottom + cand[5] / 2
-                near = scene.near_xyz(cand, ground=False)
-                if len(near) and points_in_boxes(near, cand[None]).any():
-                    rejected["occupied"] += 1
-                    continue
-                placed_boxes.append(cand)
-                placed_index.append(int(i))
-                rotations.append(float(angles[t]))
-                heights.append(bottom)
-                taken = np.vstack([taken, cand[None]])
-                placed_cls += 1
-                break
+            used = 0
+            for i, cands, z0, turn in zip(chunk, all_cands, all_z0, angles, strict=True):
+                if placed_cls >= need:
+                    break
+                used += 1
+                for t in range(tries_per_object):
+                    n_tries += 1
+                    if not np.isfinite(z0[t]):
+                        rejected["ground"] += 1
+                        continue
+                    cand = cands[t].copy()
+                    if len(taken) and iou_bev(cand[None], taken).max() > 0.0:
+                        rejected["overlap"] += 1
+                        continue
+                    bottom = _bottom_height(
+                        scene, cand, float(z0[t]), max_range_m=max_ground_range_m
+                    )
+                    if not np.isfinite(bottom):
+                        rejected["ground"] += 1
+                        continue
+                    cand[2] = bottom + cand[5] / 2
+                    near = scene.near_xyz(cand, ground=False)
+                    if len(near) and points_in_boxes(near, cand[None]).any():
+                        rejected["occupied"] += 1
+                        continue
+                    placed_boxes.append(cand)
+                    placed_index.append(int(i))
+                    rotations.append(float(turn[t]))
+                    heights.append(bottom)
+                    taken = np.vstack([taken, cand[None]])
+                    placed_cls += 1
+                    break
+            pos += used
+            if used < len(chunk):
+                # the quota filled inside the chunk: draw again only what was used, so that the
+                # rng leaves here exactly as after one draw per visited object
+                rng.bit_generator.state = before
+                rng.uniform(lo, hi, (used, tries_per_object))
 
     k = len(placed_boxes)
     new_boxes = np.array(placed_boxes, np.float32).reshape(k, 7)
