@@ -17,7 +17,9 @@ timing runs each, then records medians, spread, the issue's targets and whether 
 
 Targets (issue 4, "Must show"): on the 9 KITTI frames, the surface <= 2 ms/frame median on one
 core, leak <= 0.5 %, flat recall >= 99 %; on the synthetic hilly world, the surface's F1 >=
-Patchwork++'s + 2 points and >= the RANSAC plane's + 15 points.
+Patchwork++'s + 2 points and >= the RANSAC plane's + 15 points. They are checked for the
+surface's default (the paper's method: 1.9 m window) and for its segmentation setting
+(``SEGMENTATION``: 1.7 m window with the height map's pits filled).
 
 Usage: ``.venv/bin/python bench/bench_ground.py [--runs 3] [--repeats 5] [--out PATH]``
 """
@@ -49,6 +51,9 @@ SYNTHETIC = {"terrain": "hilly", "drives": 2, "frames": 5, "seed": 0}
 WINDOWS_M = (1.5, 1.9, 2.5, 3.0)
 TOLERANCES_M = (0.15, 0.25, 0.35)
 TALL_Z_BAND_M = (-6.0, 3.0)  # the hilly road drops below the default band's -3 m within 50 m
+#: The surface's segmentation setting (gadet.geometry.ground.DEFAULT_FILL_PITS): pits narrower
+#: than 3 cells filled, 1.7 m window. The default (1.9 m, no fill) is the paper's method.
+SEGMENTATION = {"window_m": 1.7, "fill_pits": True}
 
 
 def naive_segment(points: np.ndarray, *, window_m: float, tolerance_m: float) -> np.ndarray:
@@ -80,13 +85,15 @@ def _spread(values) -> dict:
             "values": [float(x) for x in v]}
 
 
-def _timing_runs(frames, runs: int, repeats: int, source: str) -> tuple[dict, dict]:
-    """``runs`` whole benchmark runs; the first run's metrics, every run's medians."""
+def _timing_runs(frames, runs: int, repeats: int, source: str, **kw) -> tuple[dict, dict]:
+    """``runs`` whole benchmark runs; the first run's metrics, every run's medians.
+
+    ``kw`` goes to ``run_benchmark`` (methods, the surface's window and pit fill)."""
     from gadet.datasets.ground_benchmark import run_benchmark
 
     first, medians, cpu = None, {}, {}
     for _ in range(runs):
-        result = run_benchmark(frames, repeats=repeats, source=source, total=len(frames))
+        result = run_benchmark(frames, repeats=repeats, source=source, total=len(frames), **kw)
         d = result.to_dict()
         if first is None:
             first = d
@@ -137,13 +144,16 @@ def _sweep(frames, source: str) -> dict:
     points += [(DEFAULT_WINDOW_M, t, default_band) for t in TOLERANCES_M
                if t != DEFAULT_TOLERANCE_M]
     points.append((DEFAULT_WINDOW_M, DEFAULT_TOLERANCE_M, TALL_Z_BAND_M))
-    for w, t, band in points:
+    points = [(w, t, band, False) for w, t, band in points]
+    points += [(w, DEFAULT_TOLERANCE_M, default_band, True) for w in (1.5, 1.7, 1.9, 2.5)]
+    for w, t, band, pits in points:
         grid = BevGrid(z_min_m=band[0], z_max_m=band[1])
         r = run_benchmark(frames, methods=("ground_surface",), repeats=1, window_m=w,
-                          tolerance_m=t, grid=grid, source=source,
+                          tolerance_m=t, grid=grid, source=source, fill_pits=pits,
                           progress=False).methods["ground_surface"]
-        out[f"window_{w}_tolerance_{t}_z_{band[0]}_{band[1]}"] = {
-            "window_m": w, "tolerance_m": t, "z_band_m": list(band),
+        key = f"window_{w}_tolerance_{t}_z_{band[0]}_{band[1]}" + ("_pits" if pits else "")
+        out[key] = {
+            "window_m": w, "tolerance_m": t, "z_band_m": list(band), "fill_pits": pits,
             "precision": r.precision, "recall": r.recall,
             "f1": r.f1, "leak": r.leak, "flat_recall": r.flat_recall,
             "flat_recall_camera_fov": r.flat_recall_camera_fov,
@@ -177,6 +187,12 @@ def _class_errors(frames) -> dict:
         out[name] = {"false_positives_by_class": {str(k): v for k, v in sorted(fp.items())},
                      "false_negatives_by_class": {str(k): v for k, v in sorted(fn_.items())}}
     return out
+
+
+def _with_surface(report: dict, surface_report: dict) -> dict:
+    """``report`` with its ground_surface entry taken from ``surface_report``."""
+    methods = {**report["methods"], "ground_surface": surface_report["methods"]["ground_surface"]}
+    return {**report, "methods": methods}
 
 
 def _targets(kitti: dict, kitti_timing: dict, synthetic: dict) -> dict:
@@ -253,25 +269,35 @@ def _markdown(report: dict) -> str:
               f"surface ({kernels}) "
               f"{gs['minor_page_faults_per_call']:.0f} minor page faults per call; labels agree "
               f"on >= {100 * ref['naive_label_agreement_min']:.3f} % of the points.", "",
-              "## Targets", "", "| target | value | bound | met |",
+              "## The segmentation setting (1.7 m window, pits filled)", "",
+              "| frames | ms/frame, median of runs (min-max) | leak | flat recall "
+              "| flat recall (camera FOV) | F1 |", "|---|---:|---:|---:|---:|---:|"]
+    for key, name in (("kitti_object", "9 KITTI object frames"),
+                      ("synthetic_hilly", "synthetic hilly world")):
+        seg = report[key]["segmentation"]
+        m, t = seg["report"]["methods"]["ground_surface"], seg["timing_runs"]["ground_surface"]
+        lines.append(f"| {name} | {t['median']:.2f} ({t['min']:.2f}-{t['max']:.2f}) | "
+                     f"{pct(m['leak'])} | {pct(m['flat_recall'])} | "
+                     f"{pct(m['flat_recall_camera_fov'])} | {pct(m['f1'])} |")
+    lines += ["", "## Targets", "", "| target | value | bound | met |",
               "|---|---:|---:|---|"]
     for name, v in report["targets"].items():
         lines.append(f"| {name} | {v['value']:.4f} | {v['target']} | "
                      f"{'yes' if v['met'] else 'NO'} |")
     lines += ["", "## Surface sweeps on the KITTI frames (metrics only)", "",
-              "| window (m) | tolerance (m) | z band (m) | leak | flat recall "
+              "| window (m) | tolerance (m) | z band (m) | pits filled | leak | flat recall "
               "| flat recall (camera FOV) |",
-              "|---:|---:|---|---:|---:|---:|"]
+              "|---:|---:|---|---|---:|---:|---:|"]
     for v in report["kitti_object"]["sweep"].values():
         lines.append(f"| {v['window_m']} | {v['tolerance_m']} | {v['z_band_m']} | "
-                     f"{pct(v['leak'])} | "
+                     f"{'yes' if v['fill_pits'] else 'no'} | {pct(v['leak'])} | "
                      f"{pct(v['flat_recall'])} | {pct(v['flat_recall_camera_fov'])} |")
     lines += ["", "## Surface sweeps on the synthetic frames", "",
-              "| window (m) | tolerance (m) | z band (m) | precision | recall | F1 |",
-              "|---:|---:|---|---:|---:|---:|"]
+              "| window (m) | tolerance (m) | z band (m) | pits filled | precision | recall | F1 |",
+              "|---:|---:|---|---|---:|---:|---:|"]
     for v in report["synthetic_hilly"]["sweep"].values():
         lines.append(f"| {v['window_m']} | {v['tolerance_m']} | {v['z_band_m']} | "
-                     f"{pct(v['precision'])} | "
+                     f"{'yes' if v['fill_pits'] else 'no'} | {pct(v['precision'])} | "
                      f"{pct(v['recall'])} | {pct(v['f1'])} |")
     return "\n".join(lines) + "\n"
 
@@ -317,6 +343,9 @@ def main(argv: list[str] | None = None) -> dict:
                                          tolerance_m=DEFAULT_TOLERANCE_M)
                            == segment_ground(f.points)[1])) for f in kitti_frames]
     reference["naive_label_agreement_min"] = min(agree)
+    kitti_seg = _timing_runs(kitti_frames, args.runs, args.repeats,
+                             "kitti-object:../shared/data/kitti_object",
+                             methods=("ground_surface",), **SEGMENTATION)
     kitti_sweep = _sweep(kitti_frames, "kitti-object")
 
     with tempfile.TemporaryDirectory(prefix="gadet_ground_bench_") as tmp:
@@ -326,6 +355,9 @@ def main(argv: list[str] | None = None) -> dict:
         syn_frames = [load() for load in open_frames("synthetic", tmp)]
     synthetic, synthetic_timing = _timing_runs(syn_frames, args.runs, args.repeats,
                                                "synthetic:hilly, 2 drives x 5 frames, seed 0")
+    synthetic_seg = _timing_runs(syn_frames, args.runs, args.repeats,
+                                 "synthetic:hilly, 2 drives x 5 frames, seed 0",
+                                 methods=("ground_surface",), **SEGMENTATION)
     synthetic_sweep = _sweep(syn_frames, "synthetic")
     class_errors = _class_errors(syn_frames)
 
@@ -347,12 +379,20 @@ def main(argv: list[str] | None = None) -> dict:
         "runs": args.runs,
         "repeats": args.repeats,
         "kitti_object": {"report": kitti, "timing_runs": kitti_timing, "reference": reference,
-                         "sweep": kitti_sweep},
+                         "sweep": kitti_sweep, "segmentation": {
+                             "settings": SEGMENTATION, "report": kitti_seg[0],
+                             "timing_runs": kitti_seg[1]}},
         "synthetic_hilly": {"settings": SYNTHETIC, "report": synthetic,
                             "timing_runs": synthetic_timing, "sweep": synthetic_sweep,
-                            "class_errors": class_errors},
+                            "class_errors": class_errors, "segmentation": {
+                                "settings": SEGMENTATION, "report": synthetic_seg[0],
+                                "timing_runs": synthetic_seg[1]}},
     }
     report["targets"] = _targets(kitti, kitti_timing, synthetic)
+    seg_targets = _targets(_with_surface(kitti, kitti_seg[0]), kitti_seg[1],
+                           _with_surface(synthetic, synthetic_seg[0]))
+    report["targets"].update({f"segmentation setting: {k}": v for k, v in seg_targets.items()
+                              if "reference" not in k})
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(report, indent=2) + "\n")
     md = _markdown(report)

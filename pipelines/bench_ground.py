@@ -53,6 +53,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--repeats", type=_positive, default=3, help="timed calls per frame and method")
     p.add_argument("--methods", nargs="+", default=None,
                    help="subset of ground_surface ransac_plane patchworkpp (default: all)")
+    p.add_argument("--window-m", type=float, default=None,
+                   help="the surface's min-filter window, metres (default: the library's, 1.9)")
+    p.add_argument("--fill-pits", action="store_true",
+                   help="fill the height map's pits narrower than 3 cells first (with "
+                        "--window-m 1.7: the segmentation setting)")
     p.add_argument("--png", type=Path, default=None, help="BEV PNG (default: beside --out)")
     p.add_argument("--no-pin", action="store_true", help="do not pin the process to one CPU")
     return p
@@ -68,6 +73,7 @@ def main(argv: list[str] | None = None) -> int:
         plot_ground_bev,
         run_benchmark,
     )
+    from gadet.geometry.grid import BevGrid
 
     kind, root = next((k, v) for k, v in (("kitti-object", args.kitti_object),
                                           ("semantickitti", args.semantickitti),
@@ -84,8 +90,18 @@ def main(argv: list[str] | None = None) -> int:
         print(f"bench_ground.py: error: --{kind}: {exc}", file=sys.stderr)
         return 2
     cpu = None if args.no_pin else pin_one_core()
+    surface = {"fill_pits": args.fill_pits}
+    if args.window_m is not None:
+        from gadet.geometry.ground import window_cells
+
+        try:
+            window_cells(args.window_m, BevGrid().cell_size_m)
+        except ValueError as exc:
+            print(f"bench_ground.py: error: --window-m: {exc}", file=sys.stderr)
+            return 2
+        surface["window_m"] = args.window_m
     result = run_benchmark((load() for load in loaders), methods=methods, repeats=args.repeats,
-                           source=f"{kind}:{root}", total=len(loaders))
+                           source=f"{kind}:{root}", total=len(loaders), **surface)
     report = result.to_dict()
     report["settings"]["pinned_cpu"] = cpu
     report["settings"]["torch_imported"] = "torch" in sys.modules

@@ -222,3 +222,35 @@ def test_height_grid_on_a_coarser_grid():
 def test_surface_is_a_ground_model():
     s = estimate_ground_surface(floor_with_object(np.random.default_rng(5))[0], SMALL)
     assert isinstance(s, GroundModel)
+
+
+@pytest.mark.parametrize("compiled", [False, True])
+def test_fill_pits_hand_worked(compiled):
+    """A floor at 0 m (one point per 0.1 m cell) with a 1-cell and a 2 x 2-cell pit at -0.5 m, a
+    3 x 3-cell dip at -0.5 m and a 1 x 1 m box at +1 m; window 0.1 m (the min filter is then the
+    identity), so the surface is the (pit-filled) height map itself."""
+    from gadet.geometry.ground import _estimate
+
+    grid = BevGrid(x_min_m=0, x_max_m=3, y_min_m=0, y_max_m=2, z_min_m=-3, z_max_m=3)
+    ci, cj = np.meshgrid(np.arange(30), np.arange(20), indexing="ij")
+    z = np.zeros((30, 20))
+    z[5, 5] = -0.5  # one cell
+    z[10:12, 5:7] = -0.5  # 2 x 2 cells
+    z[20:23, 5:8] = -0.5  # 3 x 3 cells: a real dip, kept
+    z[5:15, 12:18] = 1.0  # a box: a plateau, kept
+    keep = np.ones_like(z, bool)
+    keep[25, 15] = False  # an empty cell next to a floor cell stays empty
+    pts = np.c_[(ci[keep] + 0.5) * 0.1, (cj[keep] + 0.5) * 0.1, z[keep], np.zeros(keep.sum())]
+    pts = pts.astype(np.float32)
+
+    def surface(fill):
+        return _estimate(pts, grid, 0.1, tolerance_m=None, fill_pits=fill, compiled=compiled)[0]
+
+    plain, filled = surface(False).height, surface(True).height
+    np.testing.assert_allclose(plain[keep], z[keep], atol=1e-3)
+    expected = z.copy()
+    expected[5, 5] = expected[10:12, 5:7] = 0.0
+    np.testing.assert_allclose(filled[keep], expected[keep], atol=1e-3)
+    assert np.isnan(filled[25, 15]) and np.isnan(plain[25, 15])
+    # the fill never lowers a cell
+    assert (filled[keep] >= plain[keep]).all()

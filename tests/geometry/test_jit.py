@@ -13,10 +13,11 @@ DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data"
 FRAMES = sorted((DATA / "kitti_object/training/velodyne").glob("*.bin"))
 
 
-def both(points, grid=None, window_m=1.9, tolerance_m=0.25):
+def both(points, grid=None, window_m=1.9, tolerance_m=0.25, fill_pits=False):
     """(numpy surface, labels), (compiled surface, labels)."""
-    a = _estimate(points, grid, window_m, tolerance_m=tolerance_m, compiled=False)
-    b = _estimate(points, grid, window_m, tolerance_m=tolerance_m, compiled=True)
+    kw = {"tolerance_m": tolerance_m, "fill_pits": fill_pits}
+    a = _estimate(points, grid, window_m, compiled=False, **kw)
+    b = _estimate(points, grid, window_m, compiled=True, **kw)
     return a, b
 
 
@@ -43,10 +44,11 @@ def test_disabled_by_environment(monkeypatch):
     assert _jit.numba_enabled()
 
 
+@pytest.mark.parametrize("fill_pits", [False, True])
 @pytest.mark.parametrize("path", FRAMES, ids=[p.stem for p in FRAMES])
-def test_real_kitti_frames(path):
+def test_real_kitti_frames(path, fill_pits):
     points = np.fromfile(path, dtype=np.float32).reshape(-1, 4)
-    a, b = both(points)
+    a, b = both(points, fill_pits=fill_pits)
     assert_same(a, b)
     assert a[0].valid.sum() > 10_000 and a[1].mean() > 0.3  # a real surface, not a trivial one
 
@@ -57,6 +59,7 @@ def test_windows_and_a_coarse_off_centre_grid(window_m):
     grid = BevGrid(x_min_m=-7.3, x_max_m=12.1, y_min_m=-3.0, y_max_m=9.4, cell_size_m=0.2)
     pts = rng.uniform([-10, -5, -4, 0], [15, 12, 4, 1], size=(20_000, 4)).astype(np.float32)
     assert_same(*both(pts, grid, window_m=window_m, tolerance_m=0.1))
+    assert_same(*both(pts, grid, window_m=window_m, tolerance_m=0.1, fill_pits=True))
 
 
 def test_cell_edges_negative_zero_and_the_band_edges():

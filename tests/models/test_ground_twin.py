@@ -33,6 +33,20 @@ def test_twin_equals_numpy_on_real_frames(path, window_m):
     np.testing.assert_array_equal(out.numpy(), ref)  # bit for bit, NaN where invalid
 
 
+@pytest.mark.parametrize("frame", ["000005", "000008"])
+@pytest.mark.parametrize("window_m", [0.1, 1.7])
+def test_twin_fills_pits_as_numpy_does(frame, window_m):
+    pts = read_bin(DATA / f"kitti_object/training/velodyne/{frame}.bin")
+    grid = BevGrid()
+    ref = estimate_ground_surface(pts, grid, window_m=window_m, fill_pits=True).height
+    out = estimate_ground_surface_torch(
+        torch.from_numpy(pts), grid, window_m=window_m, fill_pits=True
+    )
+    np.testing.assert_array_equal(out.numpy(), ref)
+    plain = estimate_ground_surface(pts, grid, window_m=window_m).height
+    assert (ref > plain).sum() > 100  # the fill raised real pits
+
+
 def test_twin_on_a_small_grid_with_points_outside():
     rng = np.random.default_rng(0)
     grid = BevGrid(x_min_m=-4, x_max_m=4, y_min_m=-3, y_max_m=3, cell_size_m=0.2)

@@ -268,3 +268,33 @@ def test_to_dict_is_json_and_markdown_has_a_row_per_method():
     assert d["frames"] == 1 and list(d["methods"]) == ["ground_surface"]
     assert d["methods"]["ground_surface"]["roi_z_band"]["f1"] == 1.0
     assert result.to_markdown().count("| ground_surface |") == 1
+
+
+def test_bad_window_exits_2(tmp_path, capsys):
+    rc = load_pipeline().main(["--kitti-object", str(KITTI_OBJECT), "--out",
+                               str(tmp_path / "r.json"), "--window-m", "0.05", "--no-pin"])
+    assert rc == 2
+    assert "--window-m" in capsys.readouterr().err and not (tmp_path / "r.json").exists()
+
+
+def test_pit_fill_meets_leak_and_flat_recall_on_the_9_kitti_frames():
+    """The segmentation setting (1.7 m window, pits filled) against the issue's KITTI targets:
+    leak <= 0.5 % and flat recall >= 99 %; the paper's setting (1.9 m, no fill) misses the
+    flat recall (98.4 %), and the fill alone raises it at the same window."""
+    frames = [load() for load in open_frames_kitti()]
+
+    def scores(**kw):
+        r = run_benchmark(frames, methods=("ground_surface",), repeats=1, progress=False, **kw)
+        return r.methods["ground_surface"]
+
+    tuned = scores(window_m=1.7, fill_pits=True)
+    assert tuned.leak <= 0.005 and tuned.flat_recall >= 0.99
+    paper = scores()
+    assert paper.flat_recall < 0.99 and paper.leak <= 0.005
+    assert scores(fill_pits=True).flat_recall > paper.flat_recall + 0.003
+
+
+def open_frames_kitti():
+    from gadet.datasets.ground_benchmark import open_frames
+
+    return open_frames("kitti-object", KITTI_OBJECT)

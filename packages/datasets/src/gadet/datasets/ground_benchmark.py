@@ -42,7 +42,12 @@ from gadet.datasets.plots import plot_ground_bev  # re-exported: the benchmark's
 from gadet.datasets.semantickitti import GROUND_CLASSES, is_ground_label
 from gadet.geometry.boxes import points_in_boxes
 from gadet.geometry.grid import BevGrid
-from gadet.geometry.ground import DEFAULT_TOLERANCE_M, DEFAULT_WINDOW_M, segment_ground
+from gadet.geometry.ground import (
+    DEFAULT_FILL_PITS,
+    DEFAULT_TOLERANCE_M,
+    DEFAULT_WINDOW_M,
+    segment_ground,
+)
 from gadet.geometry.plane import fit_ransac_plane
 
 __all__ = [
@@ -278,7 +283,8 @@ def patchworkpp_available() -> tuple[bool, str]:
 
 def make_method(name: str, *, window_m: float = DEFAULT_WINDOW_M,
                 tolerance_m: float = DEFAULT_TOLERANCE_M, seed: int = 0,
-                grid: BevGrid | None = None) -> Segmenter:
+                grid: BevGrid | None = None,
+                fill_pits: bool = DEFAULT_FILL_PITS) -> Segmenter:
     """A fresh instance of a ground method, as a function from points to ground labels.
 
     Parameters
@@ -291,6 +297,8 @@ def make_method(name: str, *, window_m: float = DEFAULT_WINDOW_M,
         not depend on how many timing calls ran before.
     grid : BevGrid, optional
         The region of interest of the surface and of the plane fit (default ``BevGrid()``).
+    fill_pits : bool
+        The surface's pit fill (:data:`gadet.geometry.ground.DEFAULT_FILL_PITS`).
 
     Raises
     ------
@@ -300,7 +308,9 @@ def make_method(name: str, *, window_m: float = DEFAULT_WINDOW_M,
         For ``patchworkpp`` without ``pypatchworkpp``.
     """
     if name == "ground_surface":
-        return lambda p: segment_ground(p, grid, window_m=window_m, tolerance_m=tolerance_m)[1]
+        return lambda p: segment_ground(
+            p, grid, window_m=window_m, tolerance_m=tolerance_m, fill_pits=fill_pits
+        )[1]
     if name == "ransac_plane":
         def ransac(p: np.ndarray) -> np.ndarray:
             plane = fit_ransac_plane(p, rng=np.random.default_rng(seed), grid=grid)
@@ -528,6 +538,7 @@ def run_benchmark(
     source: str = "",
     progress: bool = True,
     total: int | None = None,
+    fill_pits: bool = DEFAULT_FILL_PITS,
 ) -> GroundBenchmark:
     """Run the ground methods on the same frames and score them.
 
@@ -542,7 +553,7 @@ def run_benchmark(
     repeats : int
         Timed calls per frame and method (>= 1), interleaved across methods; the first one's
         labels are scored. A frame's time is the median of its calls.
-    window_m, tolerance_m, seed, grid : see :func:`make_method`.
+    window_m, tolerance_m, seed, grid, fill_pits : see :func:`make_method`.
         ``grid`` also sets the evaluation regions.
     source : str
         Recorded in the result (e.g. ``kitti-object:/path``).
@@ -573,6 +584,8 @@ def run_benchmark(
                 notes[name] = _PATCHWORK_MISSING.format(error=why)
                 continue
         kwargs = {"window_m": window_m, "tolerance_m": tolerance_m, "seed": seed, "grid": grid}
+        if name == "ground_surface":
+            kwargs["fill_pits"] = fill_pits
         labelers[name] = make_method(name, **kwargs)
         # stateful methods (Patchwork++) get a second instance for the extra timing calls
         timers[name] = make_method(name, **kwargs) if name == "patchworkpp" else labelers[name]
@@ -609,8 +622,9 @@ def run_benchmark(
         else:
             results[name] = MethodResult.from_tally(name, tallies[name])
     settings = {
-        "window_m": window_m, "tolerance_m": tolerance_m, "repeats": repeats, "seed": seed,
-        "ground_classes": list(GROUND_CLASSES), "leak_min_height_m": LEAK_MIN_HEIGHT_M,
+        "window_m": window_m, "tolerance_m": tolerance_m, "fill_pits": fill_pits,
+        "repeats": repeats, "seed": seed, "ground_classes": list(GROUND_CLASSES),
+        "leak_min_height_m": LEAK_MIN_HEIGHT_M,
         "flat_max_distance_m": FLAT_MAX_DISTANCE_M, "flat_max_range_m": FLAT_MAX_RANGE_M,
         "region_xy_m": [[grid.x_min_m, grid.x_max_m], [grid.y_min_m, grid.y_max_m]],
         "roi_z_band_m": [grid.z_min_m, grid.z_max_m],

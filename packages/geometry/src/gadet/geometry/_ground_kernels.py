@@ -37,6 +37,94 @@ def _min_into(a, b, out, n):
 
 
 @_njit
+def _max3(a, b, c, out, n):
+    """``out[:n] = maximum(a, b, c)[:n]``."""
+    for j in range(n):
+        x = a[j]
+        y = b[j]
+        z = c[j]
+        m = x if x > y else y
+        out[j] = m if m > z else z
+
+
+@_njit
+def _min3(a, b, c, out, n):
+    """``out[:n] = minimum(a, b, c)[:n]``."""
+    for j in range(n):
+        x = a[j]
+        y = b[j]
+        z = c[j]
+        m = x if x < y else y
+        out[j] = m if m < z else z
+
+
+@_njit
+def _spread_3x3(src, d, out, n_x, n_y, use_max):
+    """``out`` = the 3 x 3 max (or min) of ``src`` (n_x, n_y); cells beyond the grid ignored.
+
+    At the grid's edges a row or column stands in for its missing neighbour, which leaves a max
+    or a min unchanged. ``d`` is scratch.
+    """
+    for i in range(n_x):
+        lo = src[i - 1] if i > 0 else src[i]
+        hi = src[i + 1] if i < n_x - 1 else src[i]
+        if use_max:
+            _max3(lo, src[i], hi, d[i], n_y)
+        else:
+            _min3(lo, src[i], hi, d[i], n_y)
+    for i in range(n_x):
+        row = d[i]
+        o = out[i]
+        if n_y == 1:
+            o[0] = row[0]
+            continue
+        if use_max:
+            _max3(row[: n_y - 2], row[1 : n_y - 1], row[2:n_y], o[1 : n_y - 1], n_y - 2)
+            o[0] = max(row[0], row[1])
+            o[n_y - 1] = max(row[n_y - 1], row[n_y - 2])
+        else:
+            _min3(row[: n_y - 2], row[1 : n_y - 1], row[2:n_y], o[1 : n_y - 1], n_y - 2)
+            o[0] = min(row[0], row[1])
+            o[n_y - 1] = min(row[n_y - 1], row[n_y - 2])
+
+
+@_njit
+def fill_pits(hmap, n_x, n_y, r, h_grid, d, e):
+    """Raise pits narrower than 3 cells: a 3 x 3 closing of the binned height map, in place.
+
+    The same operations as ``ground._fill_pits_numpy`` (see there), on int16 codes.
+
+    Parameters
+    ----------
+    hmap : ndarray of shape ((n_x + 2 r) * (n_y + 2 r) + 1,), int16
+        The binned, padded height map (``INT16_MIN`` where empty); its grid cells are updated.
+    h_grid, d, e : ndarray of shape (n_x, n_y), int16
+        Scratch (contiguous).
+    """
+    y_p = n_y + 2 * r
+    for i in range(n_x):
+        row = hmap[(i + r) * y_p + r :]
+        hi = h_grid[i]
+        for j in range(n_y):
+            hi[j] = row[j]
+    _spread_3x3(h_grid, d, e, n_x, n_y, True)  # dilation: INT16_MIN (empty) is max's identity
+    for i in range(n_x):
+        ei = e[i]
+        for j in range(n_y):
+            v = ei[j]
+            ei[j] = _EMPTY if v == _EMPTY_BIN else v  # no point within one cell: min's identity
+    _spread_3x3(e, h_grid, d, n_x, n_y, False)  # erosion, into d
+    for i in range(n_x):
+        row = hmap[(i + r) * y_p + r :]
+        closed = d[i]
+        for j in range(n_y):
+            v = row[j]
+            c = closed[j]
+            row[j] = c if (v != _EMPTY_BIN and c > v) else v
+    return 0
+
+
+@_njit
 def _decode_row(codes, own, q, offset, codes_out, height_out, n):
     """One row of codes and heights; NaN where the cell's own height-map entry is empty."""
     nan = np.float32(np.nan)

@@ -50,6 +50,7 @@ from gadet.geometry._jit import numba_enabled
 from gadet.geometry.grid import BevGrid
 
 __all__ = [
+    "DEFAULT_FILL_PITS",
     "DEFAULT_WINDOW_M",
     "DEFAULT_TOLERANCE_M",
     "GroundModel",
@@ -75,6 +76,19 @@ DEFAULT_WINDOW_M = 1.9
 #: (~2 cm) plus the roughness and camber of a road within one window, and below the 0.3 m above
 #: an object's bottom from which the benchmark counts leaks (0.3 m itself doubles the leak).
 DEFAULT_TOLERANCE_M = 0.25
+
+#: Whether :func:`estimate_ground_surface` raises the height map's pits narrower than 3 cells
+#: before the min filter (a 3 x 3 closing). The min filter reads the lowest cell top in the
+#: window, so one cell whose only returns lie below the road (multipath under cars, a drain)
+#: pulls the surface down for a whole window around it, and the road there stops passing the
+#: tolerance. On the 9 KITTI frames (bench/bench_ground.py), about 40 % of the flat-road points
+#: the surface misses lie in windows where under 3 % of the cells are that low. Filling such pits
+#: gives flat recall 98.9 % instead of 98.4 % at the 1.9 m window, and with a 1.7 m window
+#: 99.0 % at a leak of 0.47 % (the issue's targets are 99 % and 0.5 %), with the synthetic hilly
+#: F1 unchanged. It is off by default, which is the paper's method as published and what the
+#: detector and its recorded results use; ``segment_ground(..., window_m=1.7, fill_pits=True)``
+#: is the segmentation setting.
+DEFAULT_FILL_PITS = False
 
 _EMPTY_BIN = np.int16(np.iinfo(np.int16).min)
 _EMPTY = np.int16(np.iinfo(np.int16).max)
@@ -318,7 +332,11 @@ class GroundSurface:
 
 
 def estimate_ground_surface(
-    points, grid: BevGrid | None = None, *, window_m: float = DEFAULT_WINDOW_M
+    points,
+    grid: BevGrid | None = None,
+    *,
+    window_m: float = DEFAULT_WINDOW_M,
+    fill_pits: bool = DEFAULT_FILL_PITS,
 ) -> GroundSurface:
     """Estimate the local ground surface of one frame (paper, section 3.1).
 
@@ -332,6 +350,9 @@ def estimate_ground_surface(
     window_m : float
         The min filter's square window edge, metres (see ``DEFAULT_WINDOW_M``; the exact cell
         count is given by :func:`window_cells`).
+    fill_pits : bool
+        Raise pits of the height map narrower than 3 cells before the min filter (a 3 x 3
+        closing; see ``DEFAULT_FILL_PITS``). Off by default: the paper's method.
 
     Returns
     -------
@@ -343,7 +364,7 @@ def estimate_ground_surface(
     ValueError
         For points not shaped (N, >=3), a NaN coordinate, or a window smaller than one cell.
     """
-    return _estimate(points, grid, window_m, tolerance_m=None)[0]
+    return _estimate(points, grid, window_m, tolerance_m=None, fill_pits=fill_pits)[0]
 
 
 def segment_ground(
@@ -352,6 +373,7 @@ def segment_ground(
     *,
     window_m: float = DEFAULT_WINDOW_M,
     tolerance_m: float = DEFAULT_TOLERANCE_M,
+    fill_pits: bool = DEFAULT_FILL_PITS,
 ) -> tuple[GroundSurface, np.ndarray]:
     """Estimate the surface and label the points in one pass (paper, section 3.1, steps 1-3).
 
@@ -364,10 +386,12 @@ def segment_ground(
     surface : GroundSurface
     is_ground : ndarray of shape (N,), bool
     """
-    return _estimate(points, grid, window_m, tolerance_m=tolerance_m)
+    return _estimate(points, grid, window_m, tolerance_m=tolerance_m, fill_pits=fill_pits)
 
 
-def _estimate(points, grid, window_m, *, tolerance_m, compiled: bool | None = None):
+def _estimate(
+    points, grid, window_m, *, tolerance_m, fill_pits=DEFAULT_FILL_PITS, compiled=None
+):
     """The surface (and labels when ``tolerance_m`` is given); ``compiled`` picks the numba
     kernels (default: :func:`gadet.geometry._jit.numba_enabled`) or the numpy code."""
     grid = BevGrid() if grid is None else grid
@@ -378,7 +402,7 @@ def _estimate(points, grid, window_m, *, tolerance_m, compiled: bool | None = No
         empty_surface = GroundSurface(grid, np.full((n_x, n_y), np.nan, dtype=np.float32))
         return empty_surface, np.zeros(0, dtype=bool)
     if numba_enabled() if compiled is None else compiled:
-        return _estimate_compiled(p, grid, r, tolerance_m)
+        return _estimate_compiled(p, grid, r, tolerance_m, fill_pits)
     i, j, codes, outside = _cells(p, grid)
     _refuse_non_finite(p)
 
@@ -393,6 +417,9 @@ def _estimate(points, grid, window_m, *, tolerance_m, compiled: bool | None = No
     hmap = work.hmap
     hmap.fill(_EMPTY_BIN)
     np.maximum.at(hmap, lin, codes)
+    if fill_pits:
+        grid_cells = hmap[:size].reshape(n_x + 2 * r, y_p)[r : r + n_x, r : r + n_y]
+        _fill_pits_numpy(grid_cells, work.codes, *work.pits)
     # INT16_MIN - 1 wraps to INT16_MAX: empty cells become the min filter's identity.
     with np.errstate(over="ignore"):
         np.subtract(hmap, np.int16(1), out=hmap)
@@ -433,7 +460,42 @@ def _filter_shifts(window: int) -> np.ndarray:
     return np.array(shifts, dtype=np.int64)
 
 
-def _estimate_compiled(p, grid, r, tolerance_m):
+def _fill_pits_numpy(h: np.ndarray, g: np.ndarray, d: np.ndarray, e: np.ndarray) -> None:
+    """Raise the pits of a binned height map narrower than 3 cells, in place (3 x 3 closing).
+
+    A closing (a 3 x 3 max, then a 3 x 3 min) fills every dip that a 3 x 3 square cannot enter,
+    i.e. pits at most 2 cells wide, and leaves steps, slopes and plateaus (objects) as they are.
+    Empty cells are ignored by both (``INT16_MIN`` is the identity of max; cells with no point
+    within one cell become ``INT16_MAX`` for the min), cells beyond the grid count as empty, and
+    only cells with points are raised. See ``DEFAULT_FILL_PITS`` for why.
+
+    Parameters
+    ----------
+    h : ndarray of shape (n_x, n_y), int16
+        The height codes, ``INT16_MIN`` where empty (a view into the padded buffer).
+    g, d, e : ndarray of shape (n_x, n_y), int16
+        Scratch (contiguous).
+    """
+    np.copyto(g, h)
+    for op, src in ((np.maximum, g), (np.minimum, e)):
+        np.copyto(d, src)
+        op(d[1:], src[:-1], out=d[1:])
+        op(d[:-1], src[1:], out=d[:-1])
+        np.copyto(e, d)
+        op(e[:, 1:], d[:, :-1], out=e[:, 1:])
+        op(e[:, :-1], d[:, 1:], out=e[:, :-1])
+        if op is np.maximum:
+            # INT16_MIN (empty) -> INT16_MAX for the min: a wrapping -1 shifts every code by the
+            # same -1, which the min commutes with; the +1 below restores them
+            with np.errstate(over="ignore"):
+                np.subtract(e, np.int16(1), out=e)
+    with np.errstate(over="ignore"):
+        np.add(e, np.int16(1), out=e)  # INT16_MAX (no point within two cells) wraps back
+    np.maximum(g, e, out=e)
+    np.copyto(h, e, where=g != _EMPTY_BIN)
+
+
+def _estimate_compiled(p, grid, r, tolerance_m, fill_pits):
     """:func:`_estimate` with the numba kernels of :mod:`gadet.geometry._ground_kernels`.
 
     The same surface and labels bit for bit (tests/geometry/test_jit.py), several times faster:
@@ -456,6 +518,8 @@ def _estimate_compiled(p, grid, r, tolerance_m):
     )
     if bad:
         _refuse_non_finite(p)
+    if fill_pits:
+        _kernels.fill_pits(hmap, n_x, n_y, r, work.codes, *work.pits)
     height = np.empty((n_x, n_y), dtype=np.float32)
     _kernels.filter_decode(
         hmap, n_x, n_y, r, q, offset, _filter_shifts(2 * r + 1), *work.compiled, work.codes,
@@ -493,6 +557,7 @@ class _Workspace:
     empty: np.ndarray  # (n_x, n_y) bool
     nan_bits: np.ndarray  # (n_x, n_y) int32
     codes: np.ndarray  # (n_x, n_y) int16: the filtered codes (compiled path)
+    pits: tuple[np.ndarray, np.ndarray]  # (n_x, n_y) int16 each: the pit fill's scratch
     # the compiled filter's scratch: two column blocks, the x-pass result, two row buffers
     compiled: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
 
@@ -517,6 +582,7 @@ def _workspace(n_x: int, n_y: int, r: int) -> _Workspace:
             empty=np.empty((n_x, n_y), dtype=bool),
             nan_bits=np.empty((n_x, n_y), dtype=np.int32),
             codes=np.empty((n_x, n_y), dtype=np.int16),
+            pits=(np.empty((n_x, n_y), dtype=np.int16), np.empty((n_x, n_y), dtype=np.int16)),
             compiled=(
                 np.empty((n_x + 2 * r, _BLOCK_COLUMNS), dtype=np.int16),
                 np.empty((n_x + 2 * r, _BLOCK_COLUMNS), dtype=np.int16),

@@ -29,7 +29,12 @@ import torch
 import torch.nn.functional as F
 
 from gadet.geometry.grid import BevGrid
-from gadet.geometry.ground import DEFAULT_WINDOW_M, height_codes_scale, window_cells
+from gadet.geometry.ground import (
+    DEFAULT_FILL_PITS,
+    DEFAULT_WINDOW_M,
+    height_codes_scale,
+    window_cells,
+)
 
 __all__ = ["estimate_ground_surface_torch"]
 
@@ -42,6 +47,7 @@ def estimate_ground_surface_torch(
     *,
     window_m: float = DEFAULT_WINDOW_M,
     invalid_value: float = math.nan,
+    fill_pits: bool = DEFAULT_FILL_PITS,
 ) -> torch.Tensor:
     """The local ground surface of one frame, in torch.
 
@@ -55,6 +61,9 @@ def estimate_ground_surface_torch(
     invalid_value : float
         The value of cells without points (NaN, as in the numpy version; a finite value can be
         handier inside a network).
+    fill_pits : bool
+        Raise the height map's pits narrower than 3 cells first (a 3 x 3 closing), as the numpy
+        version's ``fill_pits``.
 
     Returns
     -------
@@ -87,6 +96,13 @@ def estimate_ground_surface_torch(
     hmap = hmap.scatter_reduce(0, lin, codes, reduce="amax", include_self=True)
     hmap = hmap[: n_x * n_y].view(n_x, n_y)
     valid = hmap > -math.inf
+    if fill_pits:
+        # 3 x 3 closing on the codes: -inf (empty) is the max's identity; cells with no point
+        # within one cell are empty for the min as well; only cells with points are raised
+        dilated = _max_filter(_max_filter(hmap, 1, dim=0), 1, dim=1)
+        neg = torch.where(dilated > -math.inf, -dilated, torch.full_like(dilated, -math.inf))
+        closed = -_max_filter(_max_filter(neg, 1, dim=0), 1, dim=1)
+        hmap = torch.where(valid, torch.maximum(hmap, closed), hmap)
 
     # 2. min filter ignoring empty cells: empty = +inf; (n_x, n_y) -> (1, 1, n_x, n_y)
     neg = torch.where(valid, -hmap, torch.full_like(hmap, -math.inf))
