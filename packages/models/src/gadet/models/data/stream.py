@@ -4,7 +4,7 @@ One :class:`ShardStream` is one split's ``IterableDataset``. Each time it is ite
 epoch, in every DataLoader worker) it builds a ``webdataset.DataPipeline``::
 
     ResampledShards (training) | SimpleShardList (evaluation, shardshuffle off)
-    -> split by rank -> split_by_worker -> tarfile_to_samples
+    -> split by rank -> split_by_worker -> tar samples (:func:`tar_samples`)
     -> shuffle (training, explicit rng) -> decode -> augment (training) -> encode
     -> batched(collate) [-> with_epoch(batches of this worker) for training]
 
@@ -42,7 +42,7 @@ from gadet.datasets.frame import Frame, ObjectMeta
 from gadet.models.data.augment import AugmentSettings, augment_frame
 from gadet.models.data.encoder import FrameEncoder, collate
 
-__all__ = ["expand_shards", "decode_sample", "ShardStream", "StreamSettings"]
+__all__ = ["expand_shards", "decode_sample", "tar_samples", "ShardStream", "StreamSettings"]
 
 
 def expand_shards(spec: str) -> list[str]:
@@ -78,6 +78,24 @@ def expand_shards(spec: str) -> list[str]:
         raise ValueError(f"shards: {len(missing)} of {len(urls)} shards of {spec!r} do not exist, "
                          f"first {missing[0]}")
     return urls
+
+
+def tar_samples(shards: Iterator[dict]) -> Iterator[dict]:
+    """Shard dicts (``{"url": ...}``) -> raw samples, as ``webdataset.tarfile_samples``.
+
+    Local shards are read by :func:`gadet.datasets.shards.tar_writer.iter_tar_samples`, the
+    reader of ``--verify``: a damaged or truncated tar raises ``ValueError`` naming the shard and
+    the last member read before the damage (webdataset's own reader names only the shard).
+    Other URLs (``pipe:``, ``http://``) go through webdataset.
+    """
+    from gadet.datasets.shards.tar_writer import iter_tar_samples
+
+    for shard in shards:
+        url = shard["url"]
+        if os.path.isfile(url):
+            yield from iter_tar_samples(url)
+        else:
+            yield from wds.tariterators.tarfile_samples([shard])
 
 
 def _decode_npy(data: bytes) -> np.ndarray:
@@ -250,7 +268,7 @@ class ShardStream(IterableDataset):
                                     worker_seed=lambda: 0),
                 split_rank,
                 wds.split_by_worker,
-                wds.tarfile_to_samples(),
+                wds.pipelinefilter(tar_samples)(),
                 wds.shuffle(s.shuffle_buffer, initial=s.shuffle_buffer,
                             rng=random.Random(shuffle_seed)),
                 wds.map(decode_sample),
@@ -262,7 +280,7 @@ class ShardStream(IterableDataset):
             wds.SimpleShardList(self.urls, seed=None),  # shardshuffle off: a fixed order
             split_rank,
             wds.split_by_worker,
-            wds.tarfile_to_samples(),
+            wds.pipelinefilter(tar_samples)(),
             wds.map(decode_sample),
             wds.map(lambda f: self.process(f, None)),
             wds.batched(s.batch_size, collation_fn=collate, partial=True),
