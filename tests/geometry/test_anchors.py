@@ -152,3 +152,26 @@ def test_given_counts_and_heights_change_nothing():
         ref.keep, footprint_counts(boxes, point_count_integral(pts, GRID), GRID) >= 3)
     with pytest.raises(ValueError, match="cell_counts"):
         generate_anchors(pts, GRID, surface, SIZES, cell_counts=counts[:-1])
+
+
+def test_compiled_pruning_is_the_numpy_one(monkeypatch):
+    """The numba table + gathers keep exactly the anchors the numpy code keeps."""
+    pytest.importorskip("numba")
+    from gadet.geometry import _jit
+
+    rng = np.random.default_rng(7)
+    pts = np.c_[rng.uniform([-1, -5], [11, 5], (300, 2)), rng.uniform(-4, 4, 300),
+                np.zeros(300)].astype(np.float32)
+    surface = estimate_ground_surface(pts, GRID, window_m=0.5)
+    out = {}
+    for flag in ("0", "1"):
+        monkeypatch.setenv("GADET_NUMBA", flag)
+        _jit.numba_enabled.cache_clear()
+        try:
+            out[flag] = [generate_anchors(pts, GRID, surface, SIZES, min_points=m).keep
+                         for m in (1, 3, 8)]
+        finally:
+            _jit.numba_enabled.cache_clear()
+    for a, b in zip(out["0"], out["1"], strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert 0 < out["1"][2].sum() < out["1"][0].sum() < len(out["1"][0])

@@ -108,12 +108,27 @@ def _reference_bev(points, grid, ground, slice_min_m=-0.2, slice_max_m=2.3, n_sl
     return out
 
 
-def test_matches_the_direct_computation_bit_for_bit():
-    """The one-binning path (the surface read in each point's own cell, the density table)
-    equals the direct computation, on a real frame with the surface (unfilled: some heights
-    fall back to the filled grid) and with a plane; the counts are the binned points'."""
+@pytest.mark.parametrize("compiled", ["0", "1"])
+def test_matches_the_direct_computation_bit_for_bit(compiled, monkeypatch):
+    """The one-binning path (the surface read in each point's own cell, the density table) and
+    the compiled pass equal the direct computation, on a real frame with the filled surface,
+    the unfilled one (some heights fall back to the filled grid) and a plane."""
+    from gadet.geometry import _jit
     from gadet.geometry.bev import bev_features_and_counts
     from gadet.geometry.ground import GroundSurface
+
+    if compiled == "1":
+        pytest.importorskip("numba")
+    monkeypatch.setenv("GADET_NUMBA", compiled)
+    _jit.numba_enabled.cache_clear()
+    try:
+        _check_against_reference(bev_features_and_counts, GroundSurface)
+    finally:
+        _jit.numba_enabled.cache_clear()
+
+
+def _check_against_reference(bev_features_and_counts, GroundSurface):
+    from gadet.geometry.anchors import point_count_integral
 
     pts = np.fromfile(DATA / "kitti_object/training/velodyne/000001.bin", np.float32)
     pts = pts.reshape(-1, 4)
@@ -121,14 +136,13 @@ def test_matches_the_direct_computation_bit_for_bit():
     surface = estimate_ground_surface(pts, grid)
     holes = GroundSurface(grid, np.where(np.arange(grid.shape[1]) % 7 == 0, np.nan,
                                          surface.height).astype(np.float32))
+    filled = GroundSurface(grid, surface.fill(np.inf).height)
     dense = np.repeat(pts[:50], 40, axis=0)  # cells with far more than 16 points
-    for cloud in (pts, np.vstack([pts, dense])):
-        for ground in (surface, holes, PlaneGround.horizontal(-1.7)):
+    edge = np.array([[-50.0, -30.0, -3.0, 0], [50.0, 0, 0, 0], [-0.0, 0, 2.99, 0]], np.float32)
+    for cloud in (pts, np.vstack([pts, dense, edge]), pts[::3, :3], np.zeros((0, 4), np.float32)):
+        for ground in (filled, surface, holes, PlaneGround.horizontal(-1.7)):
             f, counts = bev_features_and_counts(cloud, grid, ground)
             np.testing.assert_array_equal(f, _reference_bev(cloud, grid, ground))
             assert counts.shape == grid.shape and counts.dtype == np.int64
-    from gadet.geometry.anchors import point_count_integral
-
-    table = point_count_integral(pts, grid)
-    _, counts = bev_features_and_counts(pts, grid, surface)
-    np.testing.assert_array_equal(np.cumsum(np.cumsum(counts, 0), 1), table[1:, 1:])
+            table = point_count_integral(cloud, grid)  # the counts are the binned points'
+            np.testing.assert_array_equal(np.cumsum(np.cumsum(counts, 0), 1), table[1:, 1:])

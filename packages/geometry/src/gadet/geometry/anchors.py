@@ -12,7 +12,9 @@ Speed (issue 5). Everything frame-independent (the lattice, its centre cells, th
 each footprint's four summed-area corners) is computed once per configuration; per frame there
 is one binning of the points (or none, when the caller passes the BEV's per-cell counts), an
 int32 summed-area table, four flat gathers, and one z look-up per lattice point shared by all
-classes and yaws. The result is bit for bit that of the direct computation (tests).
+classes and yaws. The result is bit for bit that of the direct computation (tests). Where numba
+is installed (:func:`gadet.geometry._jit.numba_enabled`) the table and the four gathers are one
+compiled kernel (:func:`_compiled_keep`, integer sums: the same counts).
 
 Shapes: ``A`` anchors = classes x lattice x (along x) x lattice (along y) x yaws, in that order.
 """
@@ -25,6 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from gadet.geometry._jit import numba_enabled
 from gadet.geometry.grid import BevGrid
 from gadet.geometry.ground import GroundModel, _cells
 from gadet.geometry.plane import DEFAULT_SENSOR_HEIGHT_M
@@ -329,11 +332,42 @@ def generate_anchors(
             raise ValueError(
                 f"cell_counts must have the grid's shape {grid.shape}, got {cell_counts.shape}"
             )
-        table = _flat_integral(cell_counts)
-        f11, f01, f10, f00 = plan.corners
-        counts = table.take(f11)
-        counts -= table.take(f01)
-        counts -= table.take(f10)
-        counts += table.take(f00)
-        keep = counts >= min_points
+        if numba_enabled():
+            keep = np.empty(len(boxes), dtype=bool)
+            _compiled_keep()(np.ascontiguousarray(cell_counts, dtype=np.int64), *plan.corners,
+                             int(min_points), keep)
+        else:
+            table = _flat_integral(cell_counts)
+            f11, f01, f10, f00 = plan.corners
+            counts = table.take(f11)
+            counts -= table.take(f01)
+            counts -= table.take(f10)
+            counts += table.take(f00)
+            keep = counts >= min_points
     return AnchorSet(boxes=boxes, class_index=class_index, keep=keep)
+
+
+@functools.cache
+def _compiled_keep():
+    """The numba kernel of the pruning: the summed-area table of the counts, then each anchor's
+    four corners, ``keep = S[i1, j1] - S[i0, j1] - S[i1, j0] + S[i0, j0] >= min_points``.
+
+    Integer sums, so the counts (and ``keep``) are those of :func:`_flat_integral` and the
+    gathers. Compiled once per machine (numba's cache).
+    """
+    import numba
+
+    @numba.njit(cache=True, nogil=True)
+    def kernel(counts, f11, f01, f10, f00, min_points, keep):
+        n_x, n_y = counts.shape
+        row = n_y + 1
+        table = np.zeros((n_x + 1) * row, np.int64)
+        for i in range(n_x):
+            acc = 0
+            for j in range(n_y):
+                acc += counts[i, j]
+                table[(i + 1) * row + j + 1] = table[i * row + j + 1] + acc
+        for a in range(keep.shape[0]):
+            keep[a] = table[f11[a]] - table[f01[a]] - table[f10[a]] + table[f00[a]] >= min_points
+
+    return kernel

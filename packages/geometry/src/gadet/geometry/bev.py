@@ -12,16 +12,28 @@ Speed (issue 5): the points are binned once; on a :class:`~gadet.geometry.ground
 of the same grid each point's ground height is read from its own cell (what ``height_at`` would
 look up, without a second binning); the density is a 17-entry table of the same formula (it
 saturates at 15 points). The output is bit for bit that of the direct computation (tests).
+Where numba is installed (:func:`gadet.geometry._jit.numba_enabled`), that surface case runs as
+one compiled pass over the points (:func:`_compiled_bev`, the same float32 operations in the same
+order, tested against the numpy code).
 :func:`bev_features_and_counts` also returns the per-cell counts of all binned points, which
 :func:`gadet.geometry.anchors.generate_anchors` takes instead of binning the points again.
 """
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
+from gadet.geometry._jit import numba_enabled
 from gadet.geometry.grid import BevGrid
-from gadet.geometry.ground import GroundModel, GroundSurface, _cells
+from gadet.geometry.ground import (
+    _N_CODES,
+    GroundModel,
+    GroundSurface,
+    _cells,
+    height_codes_scale,
+)
 
 __all__ = ["bev_features", "bev_features_and_counts"]
 
@@ -100,6 +112,18 @@ def bev_features_and_counts(
     n_x, n_y = grid.shape
     n_cells = n_x * n_y
     out = np.zeros((n_slices + 1, n_x, n_y), dtype=np.float32)
+    if (numba_enabled() and isinstance(ground, GroundSurface) and ground.grid == grid
+            and not np.isnan(ground.height).any()):
+        counts = np.zeros(n_cells, np.int64)
+        z0, inv_q = height_codes_scale(grid)
+        _compiled_bev()(
+            p, np.float32(grid.x_min_m), np.float32(grid.y_min_m),
+            np.float32(1.0 / grid.cell_size_m), z0, inv_q, n_x, n_y, _N_CODES,
+            np.ascontiguousarray(ground.height).reshape(-1), np.float32(slice_min_m),
+            np.float32((slice_max_m - slice_min_m) / n_slices), n_slices, _DENSITY,
+            out.reshape(n_slices + 1, n_cells), counts,
+        )
+        return out, counts.reshape(n_x, n_y)
     i, j, _, outside = _cells(p, grid)
     lin = i.astype(np.int64)
     lin *= n_y
@@ -146,3 +170,54 @@ def _ground_at(ground: GroundModel, grid: BevGrid, p: np.ndarray, lin: np.ndarra
         filled = np.asarray(ground.height_grid(grid), dtype=np.float32).reshape(-1)
         h_ground = np.where(missing, filled[lin], h_ground)
     return h_ground
+
+
+@functools.cache
+def _compiled_bev():
+    """The numba kernel of :func:`bev_features_and_counts` on a NaN-free surface of the grid.
+
+    One pass over the points: the cell as :func:`gadet.geometry.ground._cells` computes it (the
+    same float32 operations; outside the region or band, -0.0 included, as its unsigned compare
+    says), the height above the cell's surface and its slice as the numpy code computes them,
+    the running maximum of the fraction (exact: the fraction of a float32 below n_slices), the
+    counts, then the density table. Compiled once per machine (numba's cache).
+    """
+    import math
+
+    import numba
+
+    @numba.njit(cache=True, nogil=True)
+    def outside(f, bound):
+        return not (f >= 0 and f < bound) or (f == 0 and math.copysign(1.0, f) < 0)
+
+    @numba.njit(cache=True, nogil=True)
+    def kernel(p, x_min, y_min, inv, z0, inv_q, n_x, n_y, n_codes, height, slice_min,
+               thickness, n_slices, density, out, counts):
+        n_cells = n_x * n_y
+        bx = np.float32(n_x)
+        by = np.float32(n_y)
+        bz = np.float32(n_codes)
+        in_slices = np.zeros(n_cells, np.int64)
+        for k in range(p.shape[0]):
+            fx = (p[k, 0] - x_min) * inv
+            fy = (p[k, 1] - y_min) * inv
+            fz = (p[k, 2] - z0) * inv_q
+            if outside(fx, bx) or outside(fy, by) or outside(fz, bz):
+                continue
+            lin = np.int64(fx) * n_y + np.int64(fy)
+            counts[lin] += 1
+            rel = p[k, 2] - height[lin]
+            rel = rel - slice_min
+            rel = rel / thickness
+            if not (rel >= 0 and rel < n_slices):
+                continue
+            s = math.floor(rel)
+            frac = np.float32(rel - s)
+            if frac > out[s, lin]:
+                out[s, lin] = frac
+            in_slices[lin] += 1
+        cap = density.shape[0] - 1
+        for c in range(n_cells):
+            out[n_slices, c] = density[min(in_slices[c], cap)]
+
+    return kernel
