@@ -80,6 +80,7 @@ def stage_split(dm, urls, n_frames: int, rng_seed: int) -> dict[str, list[float]
     from gadet.geometry.bev import bev_features_and_counts
     from gadet.models.data import collate, decode_sample
     from gadet.models.data.encoder import EncodedFrame
+    from gadet.models.data.stream import tar_samples
 
     enc, s, db = dm.encoder, dm.augment_settings, dm._gt_database
     rng = np.random.default_rng(rng_seed)
@@ -87,7 +88,7 @@ def stage_split(dm, urls, n_frames: int, rng_seed: int) -> dict[str, list[float]
         "read", "decode", "gt_sampling", "flip_rotate_scale", "crop", "ground", "bev", "anchors",
         "collate")}
     samples, t = [], time.perf_counter()
-    for sample in wds.DataPipeline(wds.SimpleShardList(urls), wds.tarfile_to_samples()):
+    for sample in wds.DataPipeline(wds.SimpleShardList(urls), wds.pipelinefilter(tar_samples)()):
         samples.append(sample)
     times["read"] = [(time.perf_counter() - t) / len(samples)]
     k = 0

@@ -477,3 +477,25 @@ def test_flip_rotate_scale_is_the_three_steps_bit_for_bit(dtype):
     with pytest.raises(ValueError, match="min_factor"):
         flip_rotate_scale(pts, bxs, rng=np.random.default_rng(0), flip_p=0.5, max_angle_rad=1.0,
                           min_factor=1.2, max_factor=1.1)
+
+
+def test_compiled_flip_rotate_scale_is_the_numpy_one(monkeypatch):
+    pytest.importorskip("numba")
+    from gadet.geometry import _jit
+    from gadet.geometry.augment import flip_rotate_scale
+
+    pts = np.random.default_rng(1).normal(0, 30, (20000, 4)).astype(np.float32)
+    pts[:3, :2] = [[-0.0, 0.0], [np.inf, 1.0], [np.nan, 2.0]]
+    runs = {}
+    for flag in ("0", "1"):
+        monkeypatch.setenv("GADET_NUMBA", flag)
+        _jit.numba_enabled.cache_clear()
+        try:
+            runs[flag] = [flip_rotate_scale(pts, np.zeros((0, 7), np.float32),
+                                            rng=np.random.default_rng(seed), flip_p=0.5,
+                                            max_angle_rad=np.pi, min_factor=0.9,
+                                            max_factor=1.1)[0] for seed in range(8)]
+        finally:
+            _jit.numba_enabled.cache_clear()
+    for a, b in zip(runs["0"], runs["1"], strict=True):
+        np.testing.assert_array_equal(a, b)

@@ -50,6 +50,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from gadet.geometry._jit import numba_enabled
 from gadet.geometry.boxes import flip_y, iou_bev, points_in_boxes, rotate_z, scale, wrap_angle
 
 DEFAULT_FOOTPRINT_STEP_M = 0.2
@@ -645,7 +646,8 @@ def flip_rotate_scale(
     The same draws from ``rng`` in the same order, and the same arrays bit for bit, as the three
     calls in a row: each point's x and y are flipped and turned in float64, rounded to the
     points' dtype, then scaled in it, as the three steps do. Only the points are written once,
-    instead of three copies of the frame.
+    instead of three copies of the frame (by one compiled loop for float32 points where numba is
+    installed, the same operations).
 
     Parameters
     ----------
@@ -690,6 +692,10 @@ def flip_rotate_scale(
         pts = pts.astype(np.float64)
     out = np.empty(pts.shape, dtype=pts.dtype)
     c, s = np.cos(angle), np.sin(angle)
+    if numba_enabled() and pts.dtype == np.float32 and len(pts):
+        _compiled_flip_rotate_scale()(pts, flipped, float(c), float(s), np.float32(factor), out)
+        return out, bxs, GlobalParams(FlipParams(flipped), RotationParams(angle),
+                                      ScaleParams(factor))
     x = pts[:, 0].astype(np.float64)
     y = pts[:, 1].astype(np.float64)
     if flipped:
@@ -705,3 +711,28 @@ def flip_rotate_scale(
     np.multiply(pts[:, 2], f, out=out[:, 2])
     out[:, 3:] = pts[:, 3:]
     return out, bxs, GlobalParams(FlipParams(flipped), RotationParams(angle), ScaleParams(factor))
+
+
+@functools.cache
+def _compiled_flip_rotate_scale():
+    """The numba loop of :func:`flip_rotate_scale` for float32 points: per point, ``y -> -y``
+    when flipped, ``c x - s y`` and ``s x + c y`` in float64 (no fused multiply-add: numba
+    compiles without fastmath), rounded to float32, times the float32 factor; z scaled, the
+    other columns copied. Compiled once per machine (numba's cache)."""
+    import numba
+
+    @numba.njit(cache=True, nogil=True)
+    def kernel(p, flipped, c, s, factor, out):
+        n, m = p.shape
+        for k in range(n):
+            x = np.float64(p[k, 0])
+            y = np.float64(p[k, 1])
+            if flipped:
+                y = -y
+            out[k, 0] = np.float32(c * x - s * y) * factor
+            out[k, 1] = np.float32(s * x + c * y) * factor
+            out[k, 2] = p[k, 2] * factor
+            for col in range(3, m):
+                out[k, col] = p[k, col]
+
+    return kernel
