@@ -399,26 +399,3 @@ def test_encode_equals_the_direct_composition():
             & (points[:, 1] < 10) & (points[:, 2] >= -3) & (points[:, 2] < 3))
     np.testing.assert_array_equal(e.points, points[keep])
 
-
-def test_compiled_crop_is_the_numpy_crop(monkeypatch):
-    """The same rows, even for bounds that float32 cannot hold (compared in float32 by both)."""
-    pytest.importorskip("numba")
-    from gadet.geometry import _jit
-
-    rng = np.random.default_rng(4)
-    pts = rng.uniform(-12, 12, (5000, 4)).astype(np.float32)
-    pts[:4, :3] = [[0.1, 0.1, 0.1], [np.nan, 0, 0], [-10.1, 0, -3.1], [9.9, 9.9, 2.9]]
-    pts[4:8, 0] = np.float32(0.1) * np.array([1, -1, 3, 7], np.float32)
-    for grid in (TINY_GRID, BevGrid(-10.1, 0.1, -9.9, 9.7, -2.9, 2.3, 0.4)):
-        enc = FrameEncoder(grid=grid, classes=("Car",), anchor_sizes=SIZES)
-        got = {}
-        for flag in ("0", "1"):
-            monkeypatch.setenv("GADET_NUMBA", flag)
-            _jit.numba_enabled.cache_clear()
-            try:
-                got[flag] = enc.crop_points(pts)
-            finally:
-                _jit.numba_enabled.cache_clear()
-        assert got["1"].flags["C_CONTIGUOUS"] and got["1"].dtype == np.float32
-        np.testing.assert_array_equal(got["0"], got["1"])
-        assert 0 < len(got["1"]) < len(pts)

@@ -124,28 +124,3 @@ def fill_from_features(height, ft0, ft1, out):
         for j in range(n1):
             out[i, j] = height[ft0[i, j], ft1[i, j]]
 
-
-@_njit
-def _inside(p, k, bounds):
-    return (p[k, 0] >= bounds[0] and p[k, 0] < bounds[1] and p[k, 1] >= bounds[2]
-            and p[k, 1] < bounds[3] and p[k, 2] >= bounds[4] and p[k, 2] < bounds[5])
-
-
-@_njit
-def crop_rows(p, bounds):
-    """The rows of float32 points ``p`` (N, C) with ``bounds[0] <= x < bounds[1]``, the same
-    for y and z (float32 bounds: NumPy compares float32 with a Python float in float32); a new
-    C-contiguous (N', C) array, order kept. NaN coordinates are dropped."""
-    n, m = p.shape
-    count = 0
-    for k in range(n):
-        if _inside(p, k, bounds):
-            count += 1
-    out = np.empty((count, m), np.float32)
-    r = 0
-    for k in range(n):
-        if _inside(p, k, bounds):
-            for col in range(m):
-                out[r, col] = p[k, col]
-            r += 1
-    return out

@@ -191,18 +191,8 @@ class FrameEncoder:
         return self.n_slices + 1
 
     def crop_points(self, points: np.ndarray) -> np.ndarray:
-        """The points inside the grid: ``(N', 4)`` float32, order kept.
-
-        One compiled pass for float32 points where numba is installed, the same rows.
-        """
+        """The points inside the grid: ``(N', 4)`` float32, order kept."""
         g = self.grid
-        if numba_enabled() and points.dtype == np.float32 and points.ndim == 2:
-            from gadet.models.data import _kernels  # imports numba
-
-            # float32 bounds: NumPy's comparison of float32 with a Python float is in float32
-            bounds = np.array([g.x_min_m, g.x_max_m, g.y_min_m, g.y_max_m, g.z_min_m, g.z_max_m],
-                              np.float32)
-            return _kernels.crop_rows(points, bounds)
         x, y, z = points[:, 0], points[:, 1], points[:, 2]
         keep = x >= g.x_min_m
         keep &= x < g.x_max_m
