@@ -32,19 +32,21 @@ def _column_pass(invalid, ft0):
     n0, n1 = invalid.shape
     last = np.full(n1, -1, np.int64)
     for i in range(n0):
-        for j in range(n1):
-            if not invalid[i, j]:
-                last[j] = i
-            ft0[i, j] = last[j]
+        row = invalid[i]
+        out = ft0[i]
+        for j in range(n1):  # branch-free selects, so that LLVM vectorises the sweep
+            last[j] = last[j] if row[j] else i
+            out[j] = last[j]
     last[:] = -1
     for i in range(n0 - 1, -1, -1):
+        row = invalid[i]
+        out = ft0[i]
         for j in range(n1):
-            if not invalid[i, j]:
-                last[j] = i
-            before = ft0[i, j]
+            last[j] = last[j] if row[j] else i
+            before = out[j]
             after = last[j]
-            if before < 0 or (after >= 0 and i - before > after - i):
-                ft0[i, j] = after
+            take_after = (before < 0) | ((after >= 0) & (i - before > after - i))
+            out[j] = after if take_after else before
 
 
 @_njit
