@@ -103,7 +103,7 @@ def stage_split(dm, urls, n_frames: int, rng_seed: int) -> dict[str, list[float]
             ground = enc.ground_model(enc.crop_points(points), rng=rng, filled=False)
             points, boxes, names, _ = aug.sample_ground_truth(
                 points, boxes, names, ground, db.points, db.boxes, db.names,
-                quotas=dict(s.gt_samples), min_points=s.gt_min_points, rng=rng)
+                quotas=dict(s.gt_samples), min_points=s.gt_min_points, rng=rng, copy=False)
         t2 = time.perf_counter()
         if s is not None:
             points, boxes, _ = aug.flip_rotate_scale(

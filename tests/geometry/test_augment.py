@@ -499,3 +499,16 @@ def test_compiled_flip_rotate_scale_is_the_numpy_one(monkeypatch):
             _jit.numba_enabled.cache_clear()
     for a, b in zip(runs["0"], runs["1"], strict=True):
         np.testing.assert_array_equal(a, b)
+
+
+def test_copy_false_returns_the_input_only_when_nothing_is_pasted():
+    points, boxes, names = sloped_scene()
+    ground = estimate_ground_surface(points, BevGrid(x_min_m=-30, x_max_m=30, cell_size_m=0.2))
+    db_pts, db_boxes, db_names = car_database()
+    kw = dict(min_points=10, rng=np.random.default_rng(0), copy=False)
+    same, *_ = sample_ground_truth(points, boxes, names, ground, db_pts, db_boxes, db_names,
+                                   quotas={"Car": 1}, **kw)  # the scene's car fills the quota
+    assert same is points
+    new, *_ = sample_ground_truth(points, boxes, names, ground, db_pts, db_boxes, db_names,
+                                  quotas={"Car": 5}, **kw)
+    assert new is not points and not np.shares_memory(new, points)

@@ -409,6 +409,7 @@ def sample_ground_truth(
     max_ground_range_m: float = DEFAULT_MAX_GROUND_RANGE_M,
     ground_tolerance_m: float = DEFAULT_GROUND_TOLERANCE_M,
     azimuth_range_rad: tuple[float, float] = (-np.pi, np.pi),
+    copy: bool = True,
 ) -> tuple[np.ndarray, np.ndarray, tuple[str, ...], SampledObjects]:
     """Paste database objects onto free local ground (see the module docstring).
 
@@ -438,6 +439,10 @@ def sample_ground_truth(
         The free-ground test (module docstring, steps 2 and 3).
     azimuth_range_rad : (float, float)
         Where new azimuths are drawn (e.g. the camera's field of view for KITTI object frames).
+    copy : bool
+        When nothing is pasted, return a copy of the points (default) or, when False and they
+        are float32 already, the input array itself: for a caller that only reads the result
+        (the data module's next step makes a new array anyway), which saves a frame-sized copy.
 
     Returns
     -------
@@ -555,7 +560,7 @@ def sample_ground_truth(
         n_removed = int(remove.sum())
         n_added = sum(len(x) for x in pasted)
     else:
-        out_points = p.astype(np.float32, copy=True)
+        out_points = p.astype(np.float32, copy=copy)
         n_removed = n_added = 0
     out_boxes = np.vstack([b.astype(np.float32), new_boxes])
     out_names = names + tuple(db_names[i] for i in placed_index)

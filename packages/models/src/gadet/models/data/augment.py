@@ -110,6 +110,7 @@ def augment_frame(
             points, boxes, names, ground, gt_database.points, gt_database.boxes, gt_database.names,
             quotas={k: int(v) for k, v in settings.gt_samples.items()},
             min_points=settings.gt_min_points, rng=rng,
+            copy=False,  # flip_rotate_scale below makes the new array; the input is only read
         )
         names = tuple(new_names)
     # random_flip, random_rotation and random_scale in one pass (the same draws and arrays)
