@@ -22,6 +22,7 @@ order, tested against the numpy code).
 from __future__ import annotations
 
 import functools
+import threading
 
 import numpy as np
 
@@ -121,7 +122,7 @@ def bev_features_and_counts(
             np.float32(1.0 / grid.cell_size_m), z0, inv_q, n_x, n_y, _N_CODES,
             np.ascontiguousarray(ground.height).reshape(-1), np.float32(slice_min_m),
             np.float32((slice_max_m - slice_min_m) / n_slices), n_slices, _DENSITY,
-            out.reshape(n_slices + 1, n_cells), counts,
+            out.reshape(n_slices + 1, n_cells), counts, _scratch(n_cells),
         )
         return out, counts.reshape(n_x, n_y)
     i, j, _, outside = _cells(p, grid)
@@ -172,6 +173,18 @@ def _ground_at(ground: GroundModel, grid: BevGrid, p: np.ndarray, lin: np.ndarra
     return h_ground
 
 
+_SCRATCH = threading.local()
+
+
+def _scratch(n_cells: int) -> np.ndarray:
+    """A per-thread (n_cells,) int32 buffer for the compiled pass's in-slice counts, reused from
+    frame to frame: a fresh one is page-faulted in by the kernel on every call."""
+    buf = getattr(_SCRATCH, "buf", None)
+    if buf is None or len(buf) != n_cells:
+        _SCRATCH.buf = buf = np.empty(n_cells, np.int32)
+    return buf
+
+
 @functools.cache
 def _compiled_bev():
     """The numba kernel of :func:`bev_features_and_counts` on a NaN-free surface of the grid.
@@ -192,12 +205,12 @@ def _compiled_bev():
 
     @numba.njit(cache=True, nogil=True)
     def kernel(p, x_min, y_min, inv, z0, inv_q, n_x, n_y, n_codes, height, slice_min,
-               thickness, n_slices, density, out, counts):
+               thickness, n_slices, density, out, counts, in_slices):
         n_cells = n_x * n_y
         bx = np.float32(n_x)
         by = np.float32(n_y)
         bz = np.float32(n_codes)
-        in_slices = np.zeros(n_cells, np.int64)
+        in_slices[:] = 0
         for k in range(p.shape[0]):
             fx = (p[k, 0] - x_min) * inv
             fy = (p[k, 1] - y_min) * inv
