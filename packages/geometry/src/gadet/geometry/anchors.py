@@ -221,7 +221,7 @@ class _LatticePlan:
     class_index: np.ndarray  # (A,) int64
     centre_cell: np.ndarray  # (A,) int64: flat index of the centre's cell in the grid
     spans: tuple[np.ndarray, ...]  # footprint spans, as footprint_spans
-    lattice_cell: np.ndarray  # (Lx * Ly,) int64: centre cells of the lattice points (class 0, yaw 0)
+    lattice_cell: np.ndarray  # (Lx * Ly,) int64: the lattice points' centre cells
     half_height: np.ndarray  # (C, 1, 1, 1) float32: h / 2 per class
     shape: tuple[int, int, int, int]  # (C, Lx, Ly, Yaws): A in the lattice's order
     corners: tuple[np.ndarray, ...]  # (A,) intp each: flat [i1, j1], [i0, j1], [i1, j0], [i0, j0]

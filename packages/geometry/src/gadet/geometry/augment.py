@@ -30,16 +30,19 @@ candidate placement is accepted only where the *local* ground model says the gro
    and the object's points are added.
 
 Quotas follow OpenPCDet: ``quotas={"Car": 15}`` tops a scene up to 15 cars, so a frame with 4
-cars gets at most 11 more.
+cars gets at most 11 more. Every function takes an ``rng``, never changes its inputs, and returns
+the parameters it drew as a frozen dataclass, so that a run can be logged and replayed.
 
 Speed (issue 5). Most candidates fail the footprint test (step 2), which only reads the ground
-model at the footprint samples, so the scene's ground labels and a coarse spatial index of its
-points (:class:`_PointIndex`) are built only when a first candidate gets past steps 2 and 3's
+model at the footprint samples. So the database objects of a class are tested a chunk at a time
+(their azimuths drawn together, the rng rewound to the draws actually used, every footprint read
+in one ``height_at``), and the scene's ground labels and a coarse spatial index of its points
+(:class:`_PointIndex`) are built only when a first candidate gets past step 2 and step 3's
 overlap test; every later point test (step 3's blockers, step 4's ground points, step 5's
 removal) then reads the points of a few index cells instead of the whole frame. The footprint's
 sample grid is cached per object size. Placements, points and draws are those of the direct
-computation, bit for bit (tests/geometry/test_augment.py keeps it as a reference). Every function takes an ``rng``, never changes its inputs, and returns
-the parameters it drew as a frozen dataclass, so that a run can be logged and replayed.
+computation, bit for bit (tests/geometry/test_augment.py keeps it as a reference).
+:func:`flip_rotate_scale` is the three global transforms in one pass, the same arrays.
 """
 
 from __future__ import annotations

@@ -5,9 +5,12 @@ expensive step in numpy (``scipy.ndimage.distance_transform_edt`` with indices: 
 frame at 500 x 300 cells). It is the same algorithm as SciPy's ``NI_EuclideanFeatureTransform``
 (Maurer, Qi and Raghavan, "A linear time algorithm for computing exact Euclidean distance
 transforms of binary images in arbitrary dimensions", IEEE PAMI 25, 2003) written out for two
-dimensions, with the same tests in the same order, so every cell takes the same nearest valid cell, ties
-included (SciPy evaluates them in float64 on integers below 2**30, which is exact, as the int64
-arithmetic here is); tests/models/test_data.py compares it with SciPy.
+dimensions, with the same tests in the same order, so every cell takes the same nearest valid
+cell, ties included (SciPy evaluates them in float64 on small integers, which is exact, as the
+int64 arithmetic here is); tests/models/test_data.py compares it with SciPy. The pass along axis 0
+is written as two row-major sweeps (on one line every cell is a feature of the lower envelope, so
+SciPy's walk reduces to "the nearer of the valid cells before and after, the one before on a
+tie").
 
 This module imports numba; the encoder imports it only when
 :func:`gadet.geometry._jit.numba_enabled`.
