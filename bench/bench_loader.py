@@ -69,7 +69,9 @@ def write_kitti_shards(frames, out: Path) -> tuple[str, str | None]:
     return str(shard_dir), None
 
 
-def stage_split(dm, urls, n_frames: int, rng_seed: int) -> dict[str, list[float]]:
+def stage_split(
+    dm, urls, n_frames: int, rng_seed: int
+) -> tuple[dict[str, list[float]], list[int]]:
     """Seconds per frame of each stage, the stream's calls made one by one.
 
     These are the calls of ``augment_frame`` and ``FrameEncoder.encode`` (through
@@ -79,6 +81,7 @@ def stage_split(dm, urls, n_frames: int, rng_seed: int) -> dict[str, list[float]
     from gadet.geometry.anchors import generate_anchors
     from gadet.geometry.bev import bev_features_and_counts
     from gadet.models.data import collate, decode_sample
+    from gadet.models.data.augment import bridge_ring_gaps
     from gadet.models.data.encoder import EncodedFrame
     from gadet.models.data.stream import tar_samples
 
@@ -87,6 +90,7 @@ def stage_split(dm, urls, n_frames: int, rng_seed: int) -> dict[str, list[float]
     times: dict[str, list[float]] = {k: [] for k in (
         "read", "decode", "gt_sampling", "flip_rotate_scale", "crop", "ground", "bev", "anchors",
         "collate")}
+    pasted: list[int] = []  # objects GT sampling placed, per frame
     samples, t = [], time.perf_counter()
     for sample in wds.DataPipeline(wds.SimpleShardList(urls), wds.pipelinefilter(tar_samples)()):
         samples.append(sample)
@@ -101,9 +105,11 @@ def stage_split(dm, urls, n_frames: int, rng_seed: int) -> dict[str, list[float]
         points, boxes, names = f.points, f.boxes, f.names
         if s is not None and db is not None:
             ground = enc.ground_model(enc.crop_points(points), rng=rng, filled=False)
-            points, boxes, names, _ = aug.sample_ground_truth(
+            ground = bridge_ring_gaps(ground, s.gt_ground_gap_m)
+            points, boxes, names, sampled = aug.sample_ground_truth(
                 points, boxes, names, ground, db.points, db.boxes, db.names,
                 quotas=dict(s.gt_samples), min_points=s.gt_min_points, rng=rng, copy=False)
+            pasted.append(len(sampled.names))
         t2 = time.perf_counter()
         if s is not None:
             points, boxes, _ = aug.flip_rotate_scale(
@@ -134,7 +140,7 @@ def stage_split(dm, urls, n_frames: int, rng_seed: int) -> dict[str, list[float]
             (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4, t6 - t5, t7 - t6, t8 - t7), strict=True,
         ):
             times[name].append(dt_s)
-    return times
+    return times, pasted
 
 
 def end_to_end(dm, n_batches: int) -> tuple[float, int, int]:
@@ -173,7 +179,7 @@ def main(argv: list[str] | None = None) -> dict:
         end_to_end(dm, n_batches)  # warm-up (imports, page cache)
         runs = [end_to_end(dm, n_batches) for _ in range(args.runs)]
         fps = [f / s for s, f, _ in runs]
-        split = stage_split(dm, dm._urls["train"], args.frames * args.runs, rng_seed=1)
+        split, pasted = stage_split(dm, dm._urls["train"], args.frames * args.runs, rng_seed=1)
 
     stage_ms = {k: float(np.median(v) * 1e3) for k, v in split.items() if v}
     stage_sum = sum(stage_ms.values())
@@ -187,6 +193,10 @@ def main(argv: list[str] | None = None) -> dict:
         "anchors_per_frame": None,
         "gt_sampling": db is not None,
         "gt_samples": dict(dm.augment_settings.gt_samples) if db else {},
+        "gt_ground_gap_m": dm.augment_settings.gt_ground_gap_m,
+        "gt_pasted_per_frame": {"mean": float(np.mean(pasted)) if pasted else 0.0,
+                                "min": int(min(pasted, default=0)),
+                                "max": int(max(pasted, default=0))},
         "batch_size": args.batch_size,
         "frames_per_run": n_batches * args.batch_size,
         "points_per_frame_mean": float(np.mean([p / f for _, f, p in runs])),

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["AugmentSettings", "AugmentParams", "augment_frame"]
+__all__ = ["AugmentSettings", "AugmentParams", "augment_frame", "bridge_ring_gaps"]
 
 
 @dataclass(frozen=True)
@@ -27,6 +27,17 @@ class AugmentSettings:
         GT-sampling quota per class (``{"Car": 15}``); empty for no GT sampling.
     gt_min_points : int
         Database objects with fewer points are never pasted.
+    gt_ground_gap_m : float
+        GT sampling's ground surface is grown into empty cells up to this far from an observed
+        ground cell before the "ground under the whole footprint" test (``GroundSurface.fill``).
+        A spinning lidar leaves empty cells between its rings: a 64-beam sensor's rings lie
+        0.5 to 1.5 m apart on the road at 15 to 40 m, so at 0.1 or 0.2 m cells every footprint
+        there holds empty cells, and on the 9 KITTI frames the unfilled surface let GT sampling
+        place nothing at all (0 of 35 quota slots per frame, at either resolution). Growing it by
+        1.0 m places 8.2 objects per frame at 0.2 m and 4.3 at 0.1 m; occlusion shadows wider
+        than 2 m (behind cars, walls) stay unfilled, and the free-space and ground-point tests
+        (steps 3 and 4 of :mod:`gadet.geometry.augment`) still read only observed points.
+        0 keeps the unfilled surface. The plane has no empty cells and ignores it.
     flip_p : float
         Probability of the mirror across the x-z plane.
     rotation_max_rad : float
@@ -37,6 +48,7 @@ class AugmentSettings:
 
     gt_samples: Mapping[str, int] = field(default_factory=dict)
     gt_min_points: int = 5
+    gt_ground_gap_m: float = 1.0
     flip_p: float = 0.5
     rotation_max_rad: float = np.pi / 4
     scale_range: tuple[float, float] = (0.95, 1.05)
@@ -53,6 +65,10 @@ class AugmentSettings:
             raise ValueError(
                 f"AugmentSettings: scale_range must be 0 < min <= max, got {self.scale_range}"
             )
+        if not self.gt_ground_gap_m >= 0:
+            raise ValueError(
+                f"AugmentSettings: gt_ground_gap_m must be >= 0, got {self.gt_ground_gap_m}"
+            )
         bad = {k: v for k, v in self.gt_samples.items() if int(v) < 0}
         if bad:
             raise ValueError(f"AugmentSettings: gt_samples quotas must be >= 0, got {bad}")
@@ -66,6 +82,19 @@ class AugmentParams:
     flip: object
     rotation: object
     scale: object
+
+
+def bridge_ring_gaps(ground, gap_m: float):
+    """A ground surface grown ``gap_m`` into its empty cells (see ``gt_ground_gap_m``).
+
+    Other ground models (the plane) and ``gap_m = 0`` come back as they are.
+    """
+    from gadet.geometry.ground import GroundSurface
+    from gadet.models.data.encoder import fill_within
+
+    if gap_m <= 0 or not isinstance(ground, GroundSurface):
+        return ground
+    return GroundSurface(ground.grid, fill_within(ground.height, gap_m / ground.grid.cell_size_m))
 
 
 def augment_frame(
@@ -106,6 +135,7 @@ def augment_frame(
     sampled = None
     if gt_database is not None and any(int(v) > 0 for v in settings.gt_samples.values()):
         ground = encoder.ground_model(encoder.crop_points(points), rng=rng, filled=False)
+        ground = bridge_ring_gaps(ground, settings.gt_ground_gap_m)
         points, boxes, new_names, sampled = aug.sample_ground_truth(
             points, boxes, names, ground, gt_database.points, gt_database.boxes, gt_database.names,
             quotas={k: int(v) for k, v in settings.gt_samples.items()},

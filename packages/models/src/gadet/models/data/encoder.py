@@ -430,6 +430,39 @@ def fill_nearest(height: np.ndarray) -> np.ndarray:
     return height.reshape(-1).take(lin).astype(np.float32, copy=False)
 
 
+def fill_within(height: np.ndarray, k_cells: float) -> np.ndarray:
+    """Every NaN cell within ``k_cells`` (Euclidean, in cells) of a finite cell takes its height.
+
+    The same array as ``GroundSurface(grid, height).fill(k_cells).height`` (the same feature
+    transform as :func:`fill_nearest`, the same cell wins a tie), with the distances worked out
+    from the nearest cells' indices.
+
+    Returns
+    -------
+    ndarray of shape (n_x, n_y), float32
+        A new array.
+    """
+    invalid = np.isnan(height)
+    if not invalid.any() or invalid.all() or k_cells <= 0:
+        return height.copy()
+    if numba_enabled():
+        from gadet.models.data import _kernels  # imports numba
+
+        ii = np.empty(height.shape, np.int64)
+        jj = np.empty(height.shape, np.int64)
+        _kernels.feature_transform(invalid, ii, jj)
+    else:
+        ii, jj = ndimage.distance_transform_edt(
+            invalid, return_distances=False, return_indices=True
+        )
+    di = ii - np.arange(height.shape[0])[:, None]
+    dj = jj - np.arange(height.shape[1])[None, :]
+    far = (di * di + dj * dj) > float(k_cells) ** 2
+    out = height.reshape(-1).take(ii * height.shape[1] + jj).astype(np.float32, copy=False)
+    out[far] = np.nan
+    return out
+
+
 def _all_finite_or_mask(height: np.ndarray):
     """True when every height is finite (one reduction), else the (n_x, n_y) finite mask."""
     with np.errstate(invalid="ignore", over="ignore"):

@@ -74,6 +74,9 @@ class ShardDataModule(L.LightningDataModule):
         GT-sampling quota per class.
     gt_min_points : int
         Smallest database object that may be pasted.
+    gt_ground_gap_m : float
+        How far GT sampling's ground surface is grown into empty cells (the gaps between the
+        lidar's rings) before its footprint test; see ``AugmentSettings.gt_ground_gap_m``.
     flip_p : float
         Probability of the y mirror.
     rotation_max_deg : float
@@ -111,6 +114,7 @@ class ShardDataModule(L.LightningDataModule):
         gt_database_split: str | None = "train",
         gt_samples: dict[str, int] = {"Car": 15, "Pedestrian": 10, "Cyclist": 10},  # noqa: B006
         gt_min_points: int = 5,
+        gt_ground_gap_m: float = 1.0,
         flip_p: float = 0.5,
         rotation_max_deg: float = 45.0,
         scale_range: list[float] = [0.95, 1.05],  # noqa: B006
@@ -146,7 +150,8 @@ class ShardDataModule(L.LightningDataModule):
         )
         self.augment_settings = (
             AugmentSettings(
-                gt_samples=dict(gt_samples), gt_min_points=gt_min_points, flip_p=flip_p,
+                gt_samples=dict(gt_samples), gt_min_points=gt_min_points,
+                gt_ground_gap_m=gt_ground_gap_m, flip_p=flip_p,
                 rotation_max_rad=math.radians(rotation_max_deg),
                 scale_range=(float(scale_range[0]), float(scale_range[1])),
             )

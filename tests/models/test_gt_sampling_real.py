@@ -1,0 +1,97 @@
+"""GT sampling on the 9 real KITTI frames (full sweeps), through the data module's augmentation:
+the lidar's ring gaps must be bridged for anything to be pasted (AugmentSettings.gt_ground_gap_m).
+"""
+
+import numpy as np
+import pytest
+from tests.conftest import KITTI_OBJECT
+
+from gadet.datasets.kitti.object import KittiObjectDataset
+from gadet.datasets.shards import read_gt_database, write_shards
+from gadet.geometry.boxes import iou_bev
+from gadet.geometry.grid import BevGrid
+from gadet.geometry.ground import GroundSurface, estimate_ground_surface
+from gadet.models.data import FrameEncoder
+from gadet.models.data.augment import AugmentSettings, augment_frame, bridge_ring_gaps
+from gadet.models.data.encoder import fill_within
+
+SIZES = {"Car": [3.9, 1.6, 1.56], "Pedestrian": [0.8, 0.6, 1.73], "Cyclist": [1.76, 0.6, 1.73]}
+QUOTAS = {"Car": 15, "Pedestrian": 10, "Cyclist": 10}
+
+
+@pytest.fixture(scope="module")
+def kitti(tmp_path_factory):
+    frames = list(KittiObjectDataset(KITTI_OBJECT, crop_fov=False))
+    out = tmp_path_factory.mktemp("gt_db")
+    write_shards(frames, out, split="train")
+    return frames, read_gt_database(out / "gt_database.parquet", split="train")
+
+
+def _encoder(cell_size_m):
+    grid = BevGrid(cell_size_m=cell_size_m)
+    return FrameEncoder(grid=grid, classes=list(SIZES), anchor_sizes=SIZES)
+
+
+def _pasted(frames, db, encoder, gap_m):
+    settings = AugmentSettings(gt_samples=QUOTAS, gt_ground_gap_m=gap_m, flip_p=0.0,
+                               rotation_max_rad=0.0, scale_range=(1.0, 1.0))
+    out = []
+    for k, f in enumerate(frames):
+        _, boxes, names, params = augment_frame(
+            f.points, f.boxes, f.names, settings=settings, encoder=encoder, gt_database=db,
+            rng=np.random.default_rng(k),
+        )
+        out.append((f, boxes, names, params.sampled))
+    return out
+
+
+@pytest.mark.parametrize("compiled", [False, True])
+def test_fill_within_is_the_surface_fill(compiled, monkeypatch):
+    from gadet.geometry import _jit
+
+    monkeypatch.setenv("GADET_NUMBA", "1" if compiled else "0")
+    _jit.numba_enabled.cache_clear()
+    try:
+        pts = np.fromfile(KITTI_OBJECT / "training/velodyne/000003.bin", np.float32).reshape(-1, 4)
+        s = estimate_ground_surface(pts, BevGrid(cell_size_m=0.2))
+        for k in (0, 1, 3, 5, 12):
+            np.testing.assert_array_equal(fill_within(s.height, k), s.fill(k).height)
+    finally:
+        monkeypatch.delenv("GADET_NUMBA")
+        _jit.numba_enabled.cache_clear()
+
+
+def test_bridge_leaves_planes_and_zero_gaps_alone():
+    s = GroundSurface(BevGrid(cell_size_m=0.5), np.full(BevGrid(cell_size_m=0.5).shape, np.nan,
+                                                         np.float32))
+    assert bridge_ring_gaps(s, 0.0) is s
+    plane = object()
+    assert bridge_ring_gaps(plane, 1.0) is plane
+    with pytest.raises(ValueError, match="gt_ground_gap_m"):
+        AugmentSettings(gt_ground_gap_m=-1.0)
+
+
+def test_unbridged_ring_gaps_paste_nothing_bridged_ones_paste_free_objects(kitti):
+    frames, db = kitti
+    encoder = _encoder(0.2)
+    none = _pasted(frames, db, encoder, gap_m=0.0)
+    assert sum(len(s.names) for *_, s in none) == 0  # the failure this setting exists for
+    runs = _pasted(frames, db, encoder, gap_m=1.0)
+    counts = [len(s.names) for *_, s in runs]
+    assert np.mean(counts) >= 5 and min(counts) >= 3
+    for f, boxes, names, sampled in runs:
+        n_old = len(f.boxes)
+        assert len(boxes) == len(names) == n_old + len(sampled.names)
+        np.testing.assert_array_equal(boxes[n_old:], sampled.boxes)
+        # nothing collides: the pasted boxes overlap neither the frame's boxes nor each other
+        iou = iou_bev(sampled.boxes.astype(np.float64), boxes.astype(np.float64))
+        iou[np.arange(len(sampled.boxes)), n_old + np.arange(len(sampled.boxes))] = 0.0
+        assert (iou == 0).all()
+        # each stands on the frame's observed ground: its bottom within 0.1 m of the median
+        # ground point under its footprint (the surface's own height there sits a bit low)
+        surface = encoder.ground_model(encoder.crop_points(f.points), filled=False)
+        ground = f.points[surface.is_ground(f.points, tolerance_m=0.2)]
+        for box in sampled.boxes:
+            near = np.hypot(ground[:, 0] - box[0], ground[:, 1] - box[1]) < 1.0
+            assert near.sum() >= 3
+            assert abs(box[2] - box[5] / 2 - np.median(ground[near, 2])) <= 0.1
