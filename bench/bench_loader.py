@@ -1,7 +1,8 @@
 #!/usr/bin/env python
 """Loader throughput: decoded + augmented + encoded frames per second per core (issue 5).
 
-Usage: ``.venv/bin/python bench/bench_loader.py [--runs 3] [--frames 18] [--cell-size-m 0.2]``
+Usage: ``.venv/bin/python bench/bench_loader.py [--runs 3] [--frames 18] [--cell-size-m 0.2]
+[--no-gt-sampling] [--out PATH]``
 
 The 9 full 360-degree KITTI object frames of ``../shared/data/kitti_object`` (110k to 127k points,
 their labels in the lidar frame) are written to webdataset shards in a temporary folder (with the
@@ -160,6 +161,8 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--frames", type=int, default=18, help="frames per run")
     parser.add_argument("--batch-size", type=int, default=2)
     parser.add_argument("--cell-size-m", type=float, default=0.2)
+    parser.add_argument("--no-gt-sampling", action="store_true",
+                        help="augment without GT sampling (flip, rotation and scale only)")
     parser.add_argument("--out", type=Path, default=RESULT)
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
@@ -172,7 +175,8 @@ def main(argv: list[str] | None = None) -> dict:
         n_batches = max(1, args.frames // args.batch_size)
         dm = ShardDataModule(
             train_shards=shards, cell_size_m=args.cell_size_m, batch_size=args.batch_size,
-            num_workers=0, epoch_length=n_batches, augment=True, gt_database=db,
+            num_workers=0, epoch_length=n_batches, augment=True,
+            gt_database=None if args.no_gt_sampling else db,
             gt_database_split="train", seed=0,
         )
         dm.setup("fit")
@@ -191,8 +195,8 @@ def main(argv: list[str] | None = None) -> dict:
         "region_m": {"x": [-50, 50], "y": [-30, 30]},
         "grid_shape": list(dm.grid.shape),
         "anchors_per_frame": None,
-        "gt_sampling": db is not None,
-        "gt_samples": dict(dm.augment_settings.gt_samples) if db else {},
+        "gt_sampling": dm._gt_database is not None,
+        "gt_samples": dict(dm.augment_settings.gt_samples) if dm._gt_database else {},
         "gt_ground_gap_m": dm.augment_settings.gt_ground_gap_m,
         "gt_pasted_per_frame": {"mean": float(np.mean(pasted)) if pasted else 0.0,
                                 "min": int(min(pasted, default=0)),

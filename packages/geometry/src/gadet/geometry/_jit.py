@@ -1,13 +1,14 @@
 """Optional compiled kernels: numba when it is installed, the numpy code otherwise.
 
 ``gadet.geometry`` depends on numpy and scipy only. A few hot loops (the ground surface's binning
-and min filter) are memory-bound chains of numpy passes; fused into one compiled loop they run
-several times faster. numba is therefore an optional extra (``pip install gadet-geometry[fast]``),
-and every kernel written for it has a numpy twin that gives the same result bit for bit (tests in
-``tests/geometry/test_jit.py`` compare the two).
+and min filter, the BEV features, the anchors' pruning table, GT sampling's global transforms)
+are memory-bound chains of numpy passes; fused into compiled loops they run two to four times
+faster. numba is therefore an optional extra (``pip install gadet-geometry[fast]``), and every
+kernel written for it has a numpy twin that gives the same result bit for bit (the tests compare
+the two: ``tests/geometry/test_jit.py`` for the surface, the module's own tests for the rest).
 
 Set ``GADET_NUMBA=0`` in the environment to use the numpy code even where numba is installed.
-Kernel modules (``_ground_kernels``) import numba at their top and are themselves imported
+Kernel modules (``_ground_kernels`` and the like) import numba at their top and are themselves imported
 lazily, at the first call that uses them, so importing ``gadet.geometry`` stays cheap and never
 needs numba. Compiled code is cached on disk (``cache=True``), so a new process (a data-loader
 worker, a CI run) pays the compilation only once per machine.
