@@ -14,10 +14,10 @@ Algorithm (``../shared/DESIGN.md``, "The ground surface"):
 
 Speed. The whole estimate is one binning pass and one separable filter. On the 9 KITTI frames
 (120k points, 360 degrees, bench/bench_ground.py) on one core of this project's CI machine, the
-numpy code below takes about 9 ms and, where numba is installed (the optional ``fast`` extra),
-the fused kernels of :mod:`gadet.geometry._ground_kernels` take about 4.5 ms and give the same
+numpy code below takes about 8.6 ms and, where numba is installed (the optional ``fast`` extra),
+the fused kernels of :mod:`gadet.geometry._ground_kernels` take about 5 ms and give the same
 surface and labels bit for bit; a naive ``np.maximum.at`` + ``scipy.ndimage.minimum_filter``
-version takes about 34 ms on the same machine. Three choices make the numpy code fast:
+version takes about 25 ms on the same machine. Three choices make the numpy code fast:
 
 - Heights are binned as int16 codes, ``floor((z - z_min) / quantum)`` with
   ``quantum = (z_max - z_min) / 30000`` (0.2 mm for the default 6 m band, far below the lidar's
