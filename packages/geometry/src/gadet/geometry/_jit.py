@@ -8,10 +8,10 @@ kernel written for it has a numpy twin that gives the same result bit for bit (t
 the two: ``tests/geometry/test_jit.py`` for the surface, the module's own tests for the rest).
 
 Set ``GADET_NUMBA=0`` in the environment to use the numpy code even where numba is installed.
-Kernel modules (``_ground_kernels`` and the like) import numba at their top and are themselves imported
-lazily, at the first call that uses them, so importing ``gadet.geometry`` stays cheap and never
-needs numba. Compiled code is cached on disk (``cache=True``), so a new process (a data-loader
-worker, a CI run) pays the compilation only once per machine.
+Kernel modules (``_ground_kernels`` and the like) import numba at their top and are themselves
+imported lazily, at the first call that uses them, so importing ``gadet.geometry`` stays cheap
+and never needs numba. Compiled code is cached on disk (``cache=True``), so a new process (a
+data-loader worker, a CI run) pays the compilation only once per machine.
 """
 
 from __future__ import annotations

@@ -261,8 +261,7 @@ def _bottom_height(
     column[3] += 2 * FOOTPRINT_MARGIN_M
     column[4] += 2 * FOOTPRINT_MARGIN_M
     column[2], column[5] = model_z, 2.0 * MAX_BOTTOM_SEARCH_M
-    near = scene.near_xyz(column, ground=True)
-    z = near[points_in_boxes(near, column[None])[:, 0], 2] if len(near) else near[:, 2]
+    z = scene.z_inside(column, ground=True)
     if len(z) < MIN_GROUND_POINTS:
         return float("nan")
     lo, mid, hi = np.percentile(z, [10, 50, 90])
@@ -355,6 +354,7 @@ class _Scene:
         self.xyz = np.ascontiguousarray(p[:, :3], dtype=np.float32)
         self.x32, self.y32 = self.xyz[:, 0].copy(), self.xyz[:, 1].copy()
         self.index = _PointIndex.build(self.x32, self.y32)
+        self._z_buffer = np.empty(len(p), np.float32)  # the compiled queries' output
         self._ready = True
 
     def _square(self, box: np.ndarray) -> np.ndarray:
@@ -369,6 +369,33 @@ class _Scene:
         idx = idx[self.is_ground[idx] == ground]
         idx = idx[_near_mask(self.x32[idx], self.y32[idx], box)]
         return self.xyz[idx]
+
+    def z_inside(self, box: np.ndarray, *, ground: bool, first_only: bool = False) -> np.ndarray:
+        """z (float32) of the ground (or non-ground) points inside ``box``; with ``first_only``
+        at most one (an occupancy test). The compiled query where numba is installed, else
+        ``near_xyz`` + ``points_in_boxes``; the same points either way."""
+        if not numba_enabled():
+            near = self.near_xyz(box, ground=ground)
+            if not len(near):
+                return near[:, 2]
+            z = near[points_in_boxes(near, box[None])[:, 0], 2]
+            return z[:1] if first_only else z
+        from gadet.geometry import _augment_kernels  # imports numba
+
+        if not self._ready:
+            self._prepare()
+        ix = self.index
+        r = 0.5 * float(np.hypot(box[3], box[4])) + 1e-3  # as _near_mask
+        a0, a1 = ix._span(float(box[0]) - r, float(box[0]) + r, ix.x0, ix.n_a)
+        b0, b1 = ix._span(float(box[1]) - r, float(box[1]) + r, ix.y0, ix.n_b)
+        b = np.asarray(box, np.float64)
+        out = self._z_buffer
+        n = _augment_kernels.box_points(
+            ix.order, ix.starts, ix.n_b, a0, a1, b0, b1, self.xyz, self.is_ground, ground,
+            np.float32(b[0]), np.float32(b[1]), np.float32(r), b, float(np.cos(b[6])),
+            float(np.sin(b[6])), first_only, out,
+        )
+        return out[:n].copy()
 
     def near_index(self, box: np.ndarray) -> np.ndarray:
         """Indices of the scene's points within the box's BEV square (their own dtype's test)."""
@@ -531,8 +558,7 @@ def sample_ground_truth(
                         rejected["ground"] += 1
                         continue
                     cand[2] = bottom + cand[5] / 2
-                    near = scene.near_xyz(cand, ground=False)
-                    if len(near) and points_in_boxes(near, cand[None]).any():
+                    if len(scene.z_inside(cand, ground=False, first_only=True)):
                         rejected["occupied"] += 1
                         continue
                     placed_boxes.append(cand)

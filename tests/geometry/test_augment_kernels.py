@@ -1,0 +1,45 @@
+"""GT sampling's compiled point queries (``_Scene.z_inside``) pick the numpy code's points."""
+
+import numpy as np
+import pytest
+
+from gadet.geometry import _jit
+from gadet.geometry.augment import _Scene
+from gadet.geometry.grid import BevGrid
+from gadet.geometry.ground import estimate_ground_surface
+
+KITTI = "../shared/data/kitti_object/training/velodyne/000002.bin"
+
+
+def _queries(scene, boxes, monkeypatch, enabled):
+    monkeypatch.setenv("GADET_NUMBA", "1" if enabled else "0")
+    _jit.numba_enabled.cache_clear()
+    try:
+        return [
+            (np.sort(scene.z_inside(b, ground=g)), len(scene.z_inside(b, ground=g,
+                                                                        first_only=True)))
+            for b in boxes for g in (True, False)
+        ]
+    finally:
+        monkeypatch.delenv("GADET_NUMBA")
+        _jit.numba_enabled.cache_clear()
+
+
+@pytest.mark.parametrize("source", ["random", "kitti"])
+def test_compiled_queries_equal_the_numpy_ones(source, monkeypatch, repo_root):
+    rng = np.random.default_rng(0)
+    if source == "kitti":
+        pts = np.fromfile(repo_root / KITTI, np.float32).reshape(-1, 4)
+    else:
+        pts = rng.uniform([-20, -20, -2, 0], [20, 20, 1, 1], (50_000, 4)).astype(np.float32)
+        pts[::97, 2] = np.nan  # NaN rows are never inside anything
+    ground = estimate_ground_surface(pts[np.isfinite(pts).all(axis=1)], BevGrid())
+    boxes = np.c_[rng.uniform(-25, 25, (300, 2)), rng.uniform(-2, 0, 300),
+                  rng.uniform(0.5, 5, (300, 2)), rng.uniform(0.5, 2.5, 300),
+                  rng.uniform(-np.pi, np.pi, 300)]
+    a = _queries(_Scene(pts, ground, 0.2), boxes, monkeypatch, enabled=False)
+    b = _queries(_Scene(pts, ground, 0.2), boxes, monkeypatch, enabled=True)
+    assert sum(len(z) for z, _ in a) > 1000  # the boxes do hold points
+    for (za, fa), (zb, fb) in zip(a, b, strict=True):
+        np.testing.assert_array_equal(za, zb)
+        assert fa == fb == min(len(za), 1)
