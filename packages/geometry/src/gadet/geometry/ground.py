@@ -498,8 +498,8 @@ def _fill_pits_numpy(h: np.ndarray, g: np.ndarray, d: np.ndarray, e: np.ndarray)
 def _estimate_compiled(p, grid, r, tolerance_m, fill_pits):
     """:func:`_estimate` with the numba kernels of :mod:`gadet.geometry._ground_kernels`.
 
-    The same surface and labels bit for bit (tests/geometry/test_jit.py), several times faster:
-    the binning, the filter and the decoding each become one fused loop.
+    The same surface and labels bit for bit (tests/geometry/test_jit.py), about 1.7x faster on
+    a KITTI sweep: the binning, the filter and the decoding each become one fused loop.
     """
     from gadet.geometry import _ground_kernels as _kernels  # imports numba
 

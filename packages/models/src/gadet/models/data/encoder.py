@@ -415,19 +415,33 @@ def fill_nearest(height: np.ndarray) -> np.ndarray:
     invalid = np.isnan(height)
     if not invalid.any() or invalid.all():
         return height.copy()
+    ii, jj = _nearest_valid(invalid)
     if numba_enabled():
         from gadet.models.data import _kernels  # imports numba
 
-        ii = np.empty(height.shape, np.int64)
-        jj = np.empty(height.shape, np.int64)
-        _kernels.feature_transform(invalid, ii, jj)
         out = np.empty(height.shape, np.float32)
         _kernels.fill_from_features(height, ii, jj, out)
         return out
-    ii, jj = ndimage.distance_transform_edt(invalid, return_distances=False, return_indices=True)
     lin = ii * height.shape[1]
     lin += jj
     return height.reshape(-1).take(lin).astype(np.float32, copy=False)
+
+
+def _nearest_valid(invalid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(row, column) index arrays (n_x, n_y) of each cell's nearest valid cell.
+
+    SciPy's exact Euclidean feature transform, or its compiled twin where numba is installed
+    (the same cells, ties included).
+    """
+    if numba_enabled():
+        from gadet.models.data import _kernels  # imports numba
+
+        ii = np.empty(invalid.shape, np.int64)
+        jj = np.empty(invalid.shape, np.int64)
+        _kernels.feature_transform(invalid, ii, jj)
+        return ii, jj
+    ii, jj = ndimage.distance_transform_edt(invalid, return_distances=False, return_indices=True)
+    return ii, jj
 
 
 def fill_within(height: np.ndarray, k_cells: float) -> np.ndarray:
@@ -445,16 +459,7 @@ def fill_within(height: np.ndarray, k_cells: float) -> np.ndarray:
     invalid = np.isnan(height)
     if not invalid.any() or invalid.all() or k_cells <= 0:
         return height.copy()
-    if numba_enabled():
-        from gadet.models.data import _kernels  # imports numba
-
-        ii = np.empty(height.shape, np.int64)
-        jj = np.empty(height.shape, np.int64)
-        _kernels.feature_transform(invalid, ii, jj)
-    else:
-        ii, jj = ndimage.distance_transform_edt(
-            invalid, return_distances=False, return_indices=True
-        )
+    ii, jj = _nearest_valid(invalid)
     di = ii - np.arange(height.shape[0])[:, None]
     dj = jj - np.arange(height.shape[1])[None, :]
     far = (di * di + dj * dj) > float(k_cells) ** 2
