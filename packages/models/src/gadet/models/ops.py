@@ -517,18 +517,30 @@ def crop_bev_axis_aligned(
     """
     k = boxes_aa.shape[0]
     c = features.shape[1]
-    n_x, n_y = features.shape[2], features.shape[3]
-    steps = (torch.arange(size, dtype=boxes_aa.dtype, device=boxes_aa.device) + 0.5) / size - 0.5
-    x = boxes_aa[:, 0, None] + steps[None, :] * boxes_aa[:, 3, None]  # (K, S) along rows
-    y = boxes_aa[:, 1, None] + steps[None, :] * boxes_aa[:, 4, None]  # (K, S) along columns
-    gx = ((x - origin_xy_m[0]) / (cell_size_m * n_x) * 2 - 1).t()  # (S, K)
-    gy = ((y - origin_xy_m[1]) / (cell_size_m * n_y) * 2 - 1).t()
+    gx, gy = _axis_aligned_grid(features, boxes_aa, origin_xy_m, cell_size_m, size)
     # (S rows, S columns, K, 2) -> (1, S*S, K, 2), as crop_bev lays it out
     grid = torch.stack(
         [gy[None, :, :].expand(size, size, k), gx[:, None, :].expand(size, size, k)], dim=-1
     ).reshape(1, size * size, k, 2)
     out = F.grid_sample(features, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
     return out.reshape(c * size * size, k).t()
+
+
+def _axis_aligned_grid(
+    features: torch.Tensor,
+    boxes_aa: torch.Tensor,
+    origin_xy_m: tuple[float, float],
+    cell_size_m: float,
+    size: int,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The ``grid_sample`` coordinates (S, K) of the S sample rows (x) and columns (y) of boxes."""
+    n_x, n_y = features.shape[2], features.shape[3]
+    steps = (torch.arange(size, dtype=boxes_aa.dtype, device=boxes_aa.device) + 0.5) / size - 0.5
+    x = boxes_aa[:, 0, None] + steps[None, :] * boxes_aa[:, 3, None]  # (K, S) along rows
+    y = boxes_aa[:, 1, None] + steps[None, :] * boxes_aa[:, 4, None]  # (K, S) along columns
+    gx = ((x - origin_xy_m[0]) / (cell_size_m * n_x) * 2 - 1).t()
+    gy = ((y - origin_xy_m[1]) / (cell_size_m * n_y) * 2 - 1).t()
+    return gx, gy
 
 
 def crop_bev_axis_aligned_parts(
@@ -563,13 +575,8 @@ def crop_bev_axis_aligned_parts(
             )
         ]
     c = features.shape[1]
-    n_x, n_y = features.shape[2], features.shape[3]
     kp = -(-k // parts)
-    steps = (torch.arange(size, dtype=boxes_aa.dtype, device=boxes_aa.device) + 0.5) / size - 0.5
-    x = boxes_aa[:, 0, None] + steps[None, :] * boxes_aa[:, 3, None]
-    y = boxes_aa[:, 1, None] + steps[None, :] * boxes_aa[:, 4, None]
-    gx = ((x - origin_xy_m[0]) / (cell_size_m * n_x) * 2 - 1).t()  # (S, K)
-    gy = ((y - origin_xy_m[1]) / (cell_size_m * n_y) * 2 - 1).t()
+    gx, gy = _axis_aligned_grid(features, boxes_aa, origin_xy_m, cell_size_m, size)
     # (S, K) -> (parts, S, kp), padded: box p * kp + i is entry p's box i
     gx = F.pad(gx, (0, kp * parts - k)).reshape(size, parts, kp).transpose(0, 1)
     gy = F.pad(gy, (0, kp * parts - k)).reshape(size, parts, kp).transpose(0, 1)
