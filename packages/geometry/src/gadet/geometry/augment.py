@@ -134,8 +134,13 @@ def _check_scene(points, boxes) -> tuple[np.ndarray, np.ndarray]:
 
 def _near_mask(x: np.ndarray, y: np.ndarray, box: np.ndarray) -> np.ndarray:
     """(N,) bool: points within the BEV square circumscribing the box (a cheap prefilter)."""
-    r = 0.5 * float(np.hypot(box[3], box[4])) + 1e-3
+    r = _square_radius(box)
     return (np.abs(x - np.float32(box[0])) <= r) & (np.abs(y - np.float32(box[1])) <= r)
+
+
+def _square_radius(box: np.ndarray) -> float:
+    """Half the edge of the BEV square circumscribing ``box`` (its half-diagonal, plus 1 mm)."""
+    return 0.5 * float(np.hypot(box[3], box[4])) + 1e-3
 
 
 def footprint_samples(boxes: np.ndarray, step_m: float) -> np.ndarray:
@@ -319,10 +324,15 @@ class _PointIndex:
         np.cumsum(np.bincount(key, minlength=n_a * n_b), out=starts[1:])
         return _PointIndex(order, starts, x0, y0, cell_m, n_a, n_b)
 
-    def candidates(self, cx: float, cy: float, r: float) -> np.ndarray:
-        """Indices (a superset) of the points within the square ``|x - cx|, |y - cy| <= r``."""
+    def cell_spans(self, cx: float, cy: float, r: float) -> tuple[int, int, int, int]:
+        """``(a0, a1, b0, b1)``: the index cells (inclusive) a query of that square reads."""
         a0, a1 = self._span(cx - r, cx + r, self.x0, self.n_a)
         b0, b1 = self._span(cy - r, cy + r, self.y0, self.n_b)
+        return a0, a1, b0, b1
+
+    def candidates(self, cx: float, cy: float, r: float) -> np.ndarray:
+        """Indices (a superset) of the points within the square ``|x - cx|, |y - cy| <= r``."""
+        a0, a1, b0, b1 = self.cell_spans(cx, cy, r)
         rows = [self.order[self.starts[a * self.n_b + b0] : self.starts[a * self.n_b + b1 + 1]]
                 for a in range(a0, a1 + 1)]
         return rows[0] if len(rows) == 1 else np.concatenate(rows)
@@ -360,8 +370,7 @@ class _Scene:
     def _square(self, box: np.ndarray) -> np.ndarray:
         if not self._ready:
             self._prepare()
-        r = 0.5 * float(np.hypot(box[3], box[4])) + 1e-3  # as _near_mask
-        return self.index.candidates(float(box[0]), float(box[1]), r)
+        return self.index.candidates(float(box[0]), float(box[1]), _square_radius(box))
 
     def near_xyz(self, box: np.ndarray, *, ground: bool) -> np.ndarray:
         """(n, 3) float32: the ground (or non-ground) points within the box's BEV square."""
@@ -385,9 +394,8 @@ class _Scene:
         if not self._ready:
             self._prepare()
         ix = self.index
-        r = 0.5 * float(np.hypot(box[3], box[4])) + 1e-3  # as _near_mask
-        a0, a1 = ix._span(float(box[0]) - r, float(box[0]) + r, ix.x0, ix.n_a)
-        b0, b1 = ix._span(float(box[1]) - r, float(box[1]) + r, ix.y0, ix.n_b)
+        r = _square_radius(box)
+        a0, a1, b0, b1 = ix.cell_spans(float(box[0]), float(box[1]), r)
         b = np.asarray(box, np.float64)
         out = self._z_buffer
         n = _augment_kernels.box_points(

@@ -503,7 +503,6 @@ def crop_bev_axis_aligned(
     the grid is written once in its final layout. With yaw 0, ``cos = 1`` and ``sin = 0``
     exactly, so every position is the same float as :func:`crop_bev`'s.
 
-
     Parameters
     ----------
     features : Tensor of shape (1, C, X', Y')
