@@ -430,6 +430,20 @@ def test_sampling_matches_the_whole_frame_reference(seed):
     assert rng_a.random() == rng_b.random()
 
 
+def test_percentiles_are_numpys_bit_for_bit():
+    from gadet.geometry.augment import _percentiles
+
+    rng = np.random.default_rng(5)
+    for n in [*range(1, 40), 97, 256, 1000]:
+        for spread in (1e-3, 0.05, 2.0):
+            z = rng.normal(-1.7, spread, n).astype(np.float32)
+            for values in (z, np.round(z, 2).astype(np.float32)):  # ties too
+                q = (0, 10, 50, 90, 100)
+                assert _percentiles(values, q) == tuple(float(v) for v in np.percentile(values, q))
+    # hand-worked: n = 5 sorted 0..4, v = 4 * q: 0.4, 2.0, 3.6
+    assert _percentiles(np.array([4, 0, 3, 1, 2], np.float32), (10, 50, 90)) == (0.4, 2.0, 3.6)
+
+
 def test_point_index_candidates_hold_every_point_of_the_square():
     from gadet.geometry.augment import _near_mask, _PointIndex
 

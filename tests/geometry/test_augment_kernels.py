@@ -43,3 +43,27 @@ def test_compiled_queries_equal_the_numpy_ones(source, monkeypatch, repo_root):
     for (za, fa), (zb, fb) in zip(a, b, strict=True):
         np.testing.assert_array_equal(za, zb)
         assert fa == fb == min(len(za), 1)
+
+
+def test_compiled_point_index_is_the_numpy_one(monkeypatch):
+    """The counting sort gives the stable argsort's order and the same cell starts, NaN and
+    infinite coordinates included."""
+    from gadet.geometry.augment import _PointIndex
+
+    rng = np.random.default_rng(3)
+    x = rng.uniform(-80, 80, 20_000).astype(np.float32)
+    y = rng.uniform(-40, 40, 20_000).astype(np.float32)
+    x[:5], y[5:9], x[9:12], y[12] = np.nan, np.inf, -np.inf, -np.inf
+    x[100:200] = np.round(x[100:200])  # points on cell edges
+    built = {}
+    for enabled in (False, True):
+        monkeypatch.setenv("GADET_NUMBA", "1" if enabled else "0")
+        _jit.numba_enabled.cache_clear()
+        built[enabled] = _PointIndex.build(x, y)
+    monkeypatch.delenv("GADET_NUMBA")
+    _jit.numba_enabled.cache_clear()
+    a, b = built[False], built[True]
+    np.testing.assert_array_equal(a.order, b.order)
+    np.testing.assert_array_equal(a.starts, b.starts)
+    assert (a.x0, a.y0, a.cell_m, a.n_a, a.n_b) == (b.x0, b.y0, b.cell_m, b.n_a, b.n_b)
+    assert a.starts[-1] == len(x) and np.all(np.diff(a.starts) >= 0)

@@ -120,6 +120,16 @@ def test_iou_bev_hand_worked():
     assert iou_bev(a, unit_box(x=1, y=1))[0, 0] == 0.0
 
 
+def test_half_extents_bev_hand_worked():
+    from gadet.geometry.boxes import half_extents_bev
+
+    b = np.array([[0, 0, 0, 4, 2, 1, 0.0], [0, 0, 0, 4, 2, 1, np.pi / 2],
+                  [0, 0, 0, 4, 2, 1, np.pi / 4], [0, 0, 0, 4, 2, 1, -np.pi]])
+    hx, hy = half_extents_bev(b)
+    np.testing.assert_allclose(hx, [2, 1, 3 / np.sqrt(2), 2], atol=1e-12)
+    np.testing.assert_allclose(hy, [1, 2, 3 / np.sqrt(2), 1], atol=1e-12)
+
+
 def test_iou_3d_hand_worked():
     a = unit_box()
     # same BEV, z offset by half the height: volume overlap 0.5, union 1.5

@@ -1,5 +1,9 @@
 """Compiled point queries of GT sampling (numba; see :mod:`gadet.geometry._jit`).
 
+:func:`index_order` builds ``_PointIndex`` of :mod:`gadet.geometry.augment` by a counting sort
+(one pass to count, one to place) instead of NumPy's float cell keys and stable argsort: the same
+keys from the same float32 arithmetic, and a counting sort is stable, so the same ``order``.
+
 :func:`box_points` is ``_Scene.near_xyz`` followed by ``points_in_boxes`` of
 :mod:`gadet.geometry.augment` in one loop over the index cells a query reads: the same float32
 square prefilter, the same float64 box test (``cos * dx + sin * dy`` with the caller's ``np.cos``
@@ -9,6 +13,8 @@ inside, which is most of the saving: a rejected candidate usually holds hundreds
 """
 
 from __future__ import annotations
+
+import math
 
 import numba
 import numpy as np
@@ -66,3 +72,52 @@ def box_points(order, starts, n_b, a0, a1, b0, b1, xyz, is_ground, want_ground, 
                 if first_only:
                     return n
     return n
+
+
+@numba.njit(cache=True, nogil=True)
+def index_order(x, y, x0, y0, cell_m, n_a, n_b, order, starts):
+    """``_PointIndex.build``'s ``order`` and ``starts`` (N,) and (n_a * n_b + 1,), in place.
+
+    The key of a point is ``clip(floor((x - x0) / cell_m), 0, n_a - 1) * n_b + (same along y)``
+    in float32 arithmetic, as NumPy evaluates it on float32 ``x`` with Python-float ``x0`` and
+    ``cell_m``; NaN gives key 0 and an infinite coordinate the edge cell, as there.
+
+    Parameters
+    ----------
+    x, y : ndarray of shape (N,), float32
+    x0, y0, cell_m : float32
+    n_a, n_b : int
+    order : ndarray of shape (N,), int64
+        Out: the point indices grouped by key, in index order within a key.
+    starts : ndarray of shape (n_a * n_b + 1,), int64
+        Out: ``order[starts[c] : starts[c + 1]]`` are the points of cell ``c``; zeroed here.
+    """
+    n = x.shape[0]
+    keys = np.empty(n, np.int64)
+    top_a = np.float32(n_a - 1)
+    top_b = np.float32(n_b - 1)
+    fnb = np.float32(n_b)
+    starts[:] = 0
+    for k in range(n):
+        a = np.floor(np.float32(np.float32(x[k] - x0) / cell_m))
+        b = np.floor(np.float32(np.float32(y[k] - y0) / cell_m))
+        # np.clip: NaN passes through; comparisons with NaN are False
+        if a < 0:
+            a = np.float32(0)
+        elif a > top_a:
+            a = top_a
+        if b < 0:
+            b = np.float32(0)
+        elif b > top_b:
+            b = top_b
+        key = np.float32(a * fnb + b)
+        c = 0 if math.isnan(key) else np.int64(key)
+        keys[k] = c
+        starts[c + 1] += 1
+    for c in range(1, starts.shape[0]):
+        starts[c] += starts[c - 1]
+    fill = starts[:-1].copy()
+    for k in range(n):
+        c = keys[k]
+        order[fill[c]] = k
+        fill[c] += 1

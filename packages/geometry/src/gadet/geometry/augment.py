@@ -48,13 +48,22 @@ computation, bit for bit (tests/geometry/test_augment.py keeps it as a reference
 from __future__ import annotations
 
 import functools
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from gadet.geometry._jit import numba_enabled
-from gadet.geometry.boxes import flip_y, iou_bev, points_in_boxes, rotate_z, scale, wrap_angle
+from gadet.geometry.boxes import (
+    flip_y,
+    half_extents_bev,
+    iou_bev,
+    points_in_boxes,
+    rotate_z,
+    scale,
+    wrap_angle,
+)
 
 DEFAULT_FOOTPRINT_STEP_M = 0.2
 DEFAULT_MAX_GROUND_RANGE_M = 0.25
@@ -269,8 +278,45 @@ def _bottom_height(
     z = scene.z_inside(column, ground=True)
     if len(z) < MIN_GROUND_POINTS:
         return float("nan")
-    lo, mid, hi = np.percentile(z, [10, 50, 90])
-    return float(mid) if hi - lo <= max_range_m else float("nan")
+    lo, mid, hi = _percentiles(z, (10, 50, 90))
+    return mid if hi - lo <= max_range_m else float("nan")
+
+
+def _percentiles(z: np.ndarray, q: tuple[float, ...]) -> tuple[float, ...]:
+    """``np.percentile(z, q)`` (its default "linear" method) of finite float32 ``z``, bit for bit.
+
+    NumPy's call costs about 250 us of overhead on a few hundred values, more than the rest of
+    a placement test; this is its arithmetic on the sorted values: the virtual index
+    ``v = (n - 1) * q / 100`` in float64, its floor ``i`` and ``g = v - i``, then with
+    ``a, b = z[i], z[i + 1]`` and ``d = b - a`` in float32, ``a + d * g`` in float64 (or
+    ``b - d * (1 - g)`` when ``g >= 0.5``); the last value where ``v >= n - 1``.
+    tests/geometry/test_augment.py compares it with NumPy.
+
+    Parameters
+    ----------
+    z : ndarray of shape (n,), float32, n >= 1
+        Finite values (NumPy would return NaN for a NaN; callers pass points inside a box).
+    q : tuple of float
+        Percentiles in [0, 100].
+
+    Returns
+    -------
+    tuple of float
+    """
+    zs = np.sort(z)
+    n = len(zs)
+    out = []
+    for p in q:
+        v = (n - 1) * (p / 100)
+        if v >= n - 1:
+            out.append(float(zs[-1]))
+            continue
+        i = math.floor(v)
+        g = v - i
+        a, b = zs[i], zs[i + 1]
+        d = float(b - a)  # float32 difference, as NumPy's lerp takes it
+        out.append(float(b) - d * (1 - g) if g >= 0.5 else float(a) + d * g)
+    return tuple(out)
 
 
 #: Cells of :class:`_PointIndex` hold keys in uint16 (numpy's radix sort): at most 65535 cells.
@@ -314,6 +360,15 @@ class _PointIndex:
         while (int(extent / cell_m) + 1) ** 2 > _INDEX_MAX_CELLS:
             cell_m *= 2.0
         n_a = n_b = int(extent / cell_m) + 1
+        if numba_enabled() and x.dtype == y.dtype == np.float32:
+            from gadet.geometry import _augment_kernels  # imports numba
+
+            order = np.empty(len(x), np.int64)
+            starts = np.empty(n_a * n_b + 1, np.int64)
+            _augment_kernels.index_order(
+                x, y, np.float32(x0), np.float32(y0), np.float32(cell_m), n_a, n_b, order, starts
+            )
+            return _PointIndex(order, starts, x0, y0, cell_m, n_a, n_b)
         with np.errstate(invalid="ignore"):
             a = np.clip(np.floor((x - x0) / cell_m), 0, n_a - 1)
             b = np.clip(np.floor((y - y0) / cell_m), 0, n_b - 1)
@@ -338,8 +393,10 @@ class _PointIndex:
         return rows[0] if len(rows) == 1 else np.concatenate(rows)
 
     def _span(self, lo: float, hi: float, origin: float, n: int) -> tuple[int, int]:
-        a0 = int(np.clip(np.floor((lo - origin) / self.cell_m) - 1, 0, n - 1))
-        a1 = int(np.clip(np.floor((hi - origin) / self.cell_m) + 1, 0, n - 1))
+        # Python floats are IEEE doubles, so this is np.floor / np.clip on float64 (the same
+        # cells) at a tenth of the cost of numpy's scalar calls.
+        a0 = min(max(math.floor((lo - origin) / self.cell_m) - 1, 0), n - 1)
+        a1 = min(max(math.floor((hi - origin) / self.cell_m) + 1, 0), n - 1)
         return a0, a1
 
 
@@ -410,6 +467,22 @@ class _Scene:
         idx = self._square(box)
         p = self._points
         return idx[_near_mask(p[idx, 0], p[idx, 1], box)]
+
+
+def _overlaps(cand: np.ndarray, taken: np.ndarray, hx: np.ndarray, hy: np.ndarray) -> bool:
+    """``iou_bev(cand[None], taken).max() > 0``, the IoU computed only against the boxes whose
+    axis-aligned extents overlap ``cand``'s (``hx, hy``: :func:`half_extents_bev` of ``taken``).
+
+    That is the candidate test inside ``iou_bev`` itself, in the same float64 operations, so
+    the answer is the same; it saves the call's fixed cost (about 0.3 ms) for the candidates far
+    from every box, which is most of them.
+    """
+    if not len(taken):
+        return False
+    chx, chy = half_extents_bev(cand[None])
+    near = np.abs(cand[0] - taken[:, 0]) < chx + hx
+    near &= np.abs(cand[1] - taken[:, 1]) < chy + hy
+    return bool(near.any()) and bool(iou_bev(cand[None], taken[near]).max() > 0.0)
 
 
 def _rotate_boxes(box: np.ndarray, angles: np.ndarray) -> np.ndarray:
@@ -517,6 +590,7 @@ def sample_ground_truth(
     rotations: list[float] = []
     heights: list[float] = []
     taken = b.astype(np.float64)
+    taken_half = half_extents_bev(taken)
     n_tries = 0
     rejected = {"ground": 0, "overlap": 0, "occupied": 0}
     db_sizes = np.array([len(x) for x in database_points], np.int64)
@@ -556,7 +630,7 @@ def sample_ground_truth(
                         rejected["ground"] += 1
                         continue
                     cand = cands[t].copy()
-                    if len(taken) and iou_bev(cand[None], taken).max() > 0.0:
+                    if _overlaps(cand, taken, *taken_half):
                         rejected["overlap"] += 1
                         continue
                     bottom = _bottom_height(
@@ -574,6 +648,7 @@ def sample_ground_truth(
                     rotations.append(float(turn[t]))
                     heights.append(bottom)
                     taken = np.vstack([taken, cand[None]])
+                    taken_half = half_extents_bev(taken)
                     placed_cls += 1
                     break
             pos += used

@@ -30,6 +30,7 @@ __all__ = [
     "count_points_in_boxes",
     "iou_bev",
     "iou_3d",
+    "half_extents_bev",
     "nms_bev",
     "flip_y",
     "rotate_z",
@@ -268,15 +269,26 @@ def _pair_intersection_area(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return out
 
 
+def half_extents_bev(boxes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Half the x and y extents of the boxes' axis-aligned BEV bounding rectangles.
+
+    Parameters
+    ----------
+    boxes : ndarray of shape (M, 7), float64
+
+    Returns
+    -------
+    hx, hy : ndarray of shape (M,), float64
+        ``(l |cos yaw| + w |sin yaw|) / 2`` and ``(l |sin yaw| + w |cos yaw|) / 2``, metres.
+    """
+    c, s = np.abs(np.cos(boxes[:, 6])), np.abs(np.sin(boxes[:, 6]))
+    return 0.5 * (boxes[:, 3] * c + boxes[:, 4] * s), 0.5 * (boxes[:, 3] * s + boxes[:, 4] * c)
+
+
 def _candidate_pairs(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Index pairs (i, j) whose axis-aligned BEV bounding boxes overlap (strictly)."""
-
-    def half_extent(x):
-        c, s = np.abs(np.cos(x[:, 6])), np.abs(np.sin(x[:, 6]))
-        return 0.5 * (x[:, 3] * c + x[:, 4] * s), 0.5 * (x[:, 3] * s + x[:, 4] * c)
-
-    hxa, hya = half_extent(a)
-    hxb, hyb = half_extent(b)
+    hxa, hya = half_extents_bev(a)
+    hxb, hyb = half_extents_bev(b)
     ii, jj = [], []
     # chunk the rows so the (rows, K) boolean stays small for huge M x K
     step = max(1, 8_000_000 // max(len(b), 1))
