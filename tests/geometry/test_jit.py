@@ -62,6 +62,25 @@ def test_windows_and_a_coarse_off_centre_grid(window_m):
     assert_same(*both(pts, grid, window_m=window_m, tolerance_m=0.1, fill_pits=True))
 
 
+@pytest.mark.parametrize("window_m", [0.2, 0.6, 1.9, 3.0, 6.4])  # r = 0, 1, 4, 7, 16
+@pytest.mark.parametrize("n_points", [1, 30, 400])
+def test_sparse_rows_and_grids_shorter_than_the_window(window_m, n_points):
+    # the compiled filter skips rows without points and splits the rows into blocks of 2r + 1:
+    # sparse frames have empty rows in every part of a window (its own row, the block's suffix,
+    # the next block's prefix), and the 12-row grid is shorter than the 33-row window
+    rng = np.random.default_rng(n_points)
+    for grid in (
+        BevGrid(x_min_m=-4.0, x_max_m=4.0, y_min_m=-2.0, y_max_m=2.0, cell_size_m=0.1),
+        BevGrid(x_min_m=0.0, x_max_m=1.2, y_min_m=0.0, y_max_m=5.0, cell_size_m=0.1),
+        BevGrid(x_min_m=0.0, x_max_m=5.0, y_min_m=0.0, y_max_m=0.1, cell_size_m=0.1),  # n_y = 1
+    ):
+        lo = [grid.x_min_m - 0.5, grid.y_min_m - 0.5, -3.5, 0]
+        hi = [grid.x_max_m + 0.5, grid.y_max_m + 0.5, 3.5, 1]
+        pts = rng.uniform(lo, hi, size=(n_points, 4)).astype(np.float32)
+        assert_same(*both(pts, grid, window_m=window_m))
+        assert_same(*both(pts, grid, window_m=window_m, fill_pits=True))
+
+
 def test_cell_edges_negative_zero_and_the_band_edges():
     grid = BevGrid(x_min_m=0.0, x_max_m=4.0, y_min_m=0.0, y_max_m=2.0, cell_size_m=0.1)
     edge = np.array(

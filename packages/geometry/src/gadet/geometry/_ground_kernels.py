@@ -37,6 +37,16 @@ def _min_into(a, b, out, n):
 
 
 @_njit
+def _min_in_place(acc, b, n):
+    """``acc[:n] = minimum(acc[:n], b[:n])`` for distinct int16 arrays (vectorised: the
+    same-index update needs no overlap check, which ``_min_into(acc, b, acc)`` would fail)."""
+    for c in range(n):
+        x = acc[c]
+        y = b[c]
+        acc[c] = y if y < x else x
+
+
+@_njit
 def _max3(a, b, c, out, n):
     """``out[:n] = maximum(a, b, c)[:n]``."""
     for j in range(n):
@@ -125,16 +135,6 @@ def fill_pits(hmap, n_x, n_y, r, h_grid, d, e):
 
 
 @_njit
-def _decode_row(codes, own, q, offset, codes_out, height_out, n):
-    """One row of codes and heights; NaN where the cell's own height-map entry is empty."""
-    nan = np.float32(np.nan)
-    for j in range(n):
-        code = codes[j]
-        codes_out[j] = code
-        height_out[j] = nan if own[j] == _EMPTY_BIN else np.float32(code) * q + offset
-
-
-@_njit
 def _negative_zero(fx, fy, fz):
     return (
         math.copysign(1.0, fx) < 0 or math.copysign(1.0, fy) < 0 or math.copysign(1.0, fz) < 0
@@ -193,13 +193,59 @@ def bin_max(p, x0, y0, inv_cell, z0, inv_q, n_x, n_y, n_codes, r, hmap, cell_of)
 
 
 @_njit
-def filter_decode(hmap, n_x, n_y, r, q, offset, shifts, block_a, block_b, rows, row_a, row_b,
-                  codes_out, height_out):
-    """Min filter (2r+1) x (2r+1) ignoring empty cells, then decode to heights.
+def _prepare_row(h_row, out, n):
+    """``out[:n] = h_row[:n] - 1``, wrapping (empty ``INT16_MIN`` becomes ``INT16_MAX``); whether
+    any cell of the row holds a point."""
+    one = np.int16(1)
+    seen = False
+    for c in range(n):
+        v = h_row[c]
+        out[c] = v - one
+        seen |= v != _EMPTY_BIN
+    return seen
 
-    The pass along x runs on blocks of columns small enough to stay in cache, and ping-pongs
-    between two buffers so that every step is a vectorised min of two distinct arrays (an
-    in-place shifted min does not vectorise); the pass along y and the decoding run row by row.
+
+@_njit
+def _decode_row(acc, own, q, offset, height_out, n):
+    """One row of heights from the filtered codes; NaN where the cell's own entry is empty."""
+    nan = np.float32(np.nan)
+    for j in range(n):
+        height_out[j] = nan if own[j] == _EMPTY_BIN else np.float32(acc[j]) * q + offset
+
+
+@_njit
+def _any_point(h_row, n):
+    seen = False
+    for c in range(n):
+        seen |= h_row[c] != _EMPTY_BIN
+    return seen
+
+
+@_njit
+def _fill_row(out, value, n):
+    for j in range(n):
+        out[j] = value
+
+
+@_njit
+def _copy_row(src, out, n):
+    for j in range(n):
+        out[j] = src[j]
+
+
+@_njit
+def filter_decode(hmap, n_x, n_y, r, q, offset, shifts, ring, ring_full, row_a, row_b, acc,
+                  prefix, height_out):
+    """Min filter (2r+1) x (2r+1) ignoring empty cells, then decode to heights, row by row.
+
+    The padded rows stream through once. Each row's pass along y (doubling, in cache) goes into
+    a ring of ``w = 2 r + 1`` rows; the pass along x is van Herk / Gil-Werman's: the rows fall
+    into blocks of ``w``, and the window of output row ``i`` is the suffix of its block from
+    ``i`` (the ring, turned into suffix minima in place once the block is complete) and the
+    prefix of the next block up to ``i + 2 r`` (a running row), so three mins per cell for any
+    window. Rows without a point are all ``INT16_MAX`` (the identity of min) after the pass along
+    y, so a flag stands in for them and they are skipped; an output row whose own cells are all
+    empty is all NaN. Both skips are exact, and most rows of a 360-degree sweep are sparse.
 
     Parameters
     ----------
@@ -210,72 +256,89 @@ def filter_decode(hmap, n_x, n_y, r, q, offset, shifts, block_a, block_b, rows, 
         A filtered (shifted) code ``c`` decodes to ``c * q + offset``.
     shifts : ndarray of int64
         The doubling shifts of one axis (``ground._filter_shifts``).
-    block_a, block_b : ndarray of shape (n_x + 2 r, B), int16
-        Scratch for the pass along x, B columns at a time.
-    rows : ndarray of shape (n_x, n_y + 2 r), int16
-        Scratch: the result of the pass along x (clobbered).
+    ring : ndarray of shape (2 r + 1, n_y), int16
+        Scratch: the passes along y of the current block's padded rows, then their suffix minima.
+    ring_full : ndarray of shape (2 r + 1,), bool
+        Scratch: which of the ring's rows hold a point (the others stand for ``INT16_MAX``).
     row_a, row_b : ndarray of shape (n_y + 2 r,), int16
         Scratch for the pass along y of one row.
-    codes_out : ndarray of shape (n_x, n_y), int16
-        Out: the filtered, shifted codes.
+    acc, prefix : ndarray of shape (n_y,), int16
+        Scratch: one output row's filtered codes, and the running prefix minimum.
     height_out : ndarray of shape (n_x, n_y), float32
         Out: the heights; NaN where the cell itself is empty.
     """
     y_p = n_y + 2 * r
-    n_rows = n_x + 2 * r
-    width = block_a.shape[1]
-    one = np.int16(1)
-    # The loads and stores go through 1-D row views: numba does not vectorise the strided 2-D
-    # view of a column block, while a contiguous row view costs a few ns.
-    for c0 in range(0, y_p, width):
-        nc = min(width, y_p - c0)
-        for i in range(n_rows):
-            h_row = hmap[i * y_p + c0 :]
-            b_row = block_a[i]
-            for c in range(nc):
-                v = h_row[c]
-                b_row[c] = _EMPTY if v == _EMPTY_BIN else v - one
-        src, dst = block_a, block_b
-        n = n_rows
-        for sh in shifts:
-            n -= sh
-            for i in range(n):
-                for c in range(nc):
-                    x = src[i, c]
-                    y = src[i + sh, c]
-                    dst[i, c] = y if y < x else x
-            src, dst = dst, src
-        for i in range(n_x):
-            r_row = rows[i, c0:]
-            s_row = src[i]
-            for c in range(nc):
-                r_row[c] = s_row[c]
-    for i in range(n_x):
-        src = rows[i]
-        m = y_p
-        for k in range(len(shifts)):
-            sh = shifts[k]
-            m -= sh
-            dst = row_a if k % 2 == 0 else row_b
-            _min_into(src, src[sh:], dst, m)
-            src = dst
+    w = 2 * r + 1
+    n_sh = len(shifts)
+    nan = np.float32(np.nan)
+    prefix_full = False
+    for ii in range(n_x + 2 * r):
+        # the pass along y of padded row ii, into ring slot t = ii % w
+        t = ii % w
+        dst0 = ring[t] if n_sh == 0 else row_a
+        full = _prepare_row(hmap[ii * y_p :], dst0, y_p)
+        ring_full[t] = full
+        if full:
+            src = row_a
+            m = y_p
+            for k in range(n_sh):
+                sh = shifts[k]
+                m -= sh
+                dst = ring[t] if k == n_sh - 1 else (row_b if k % 2 == 0 else row_a)
+                _min_into(src, src[sh:], dst, m)
+                src = dst
+        # the running prefix minimum of the block from its first row to ii
+        if t == 0:
+            prefix_full = False
+        if full:
+            if prefix_full:
+                _min_in_place(prefix, ring[t], n_y)
+            else:
+                _copy_row(ring[t], prefix, n_y)
+                prefix_full = True
+        if t == w - 1:
+            # the block is complete: suffix minima in place, ring[s] = min(ring[s:w])
+            for s in range(w - 2, -1, -1):
+                if ring_full[s + 1]:
+                    if ring_full[s]:
+                        _min_in_place(ring[s], ring[s + 1], n_y)
+                    else:
+                        _copy_row(ring[s + 1], ring[s], n_y)
+                        ring_full[s] = True
+            prefix_full = False  # the window of row ii - 2 r is this block, the suffix alone
+        i = ii - 2 * r  # the output row whose window ends at padded row ii
+        if i < 0:
+            continue
         own = hmap[(i + r) * y_p + r :]
-        _decode_row(src, own, q, offset, codes_out[i], height_out[i], n_y)
+        if not _any_point(own, n_y):
+            _fill_row(height_out[i], nan, n_y)
+            continue
+        s = i % w  # the window is suffix s of its block and the prefix of the next up to ii
+        if ring_full[s] and prefix_full:
+            _min_into(ring[s], prefix, acc, n_y)
+            _decode_row(acc, own, q, offset, height_out[i], n_y)
+        elif ring_full[s]:
+            _decode_row(ring[s], own, q, offset, height_out[i], n_y)
+        else:
+            _decode_row(prefix, own, q, offset, height_out[i], n_y)
     return 0
 
 
 @_njit
-def label_points(p, cell_of, codes, q, offset, tolerance, labels):
+def label_points(p, cell_of, height, tolerance, labels):
     """``labels[k] = z_k <= height(cell_k) + tolerance`` (False outside), as the numpy path.
+
+    A point's cell holds a point, so its height is the decoded code, the same float32 as the
+    numpy path's ``surf * q + offset``.
 
     Parameters
     ----------
     p : ndarray of shape (N, >=3), float32
     cell_of : ndarray of shape (N,), int32
         From :func:`bin_max`.
-    codes : ndarray of shape (n_x * n_y,), int16
-        The filtered, shifted codes (``codes_out`` of :func:`filter_decode`, flattened).
-    q, offset, tolerance : float32
+    height : ndarray of shape (n_x * n_y,), float32
+        The surface (``height_out`` of :func:`filter_decode`, flattened).
+    tolerance : float32
     labels : ndarray of shape (N,), bool
         Out.
     """
@@ -284,6 +347,5 @@ def label_points(p, cell_of, codes, q, offset, tolerance, labels):
         if cell < 0:
             labels[k] = False
         else:
-            h = np.float32(codes[cell]) * q + offset
-            labels[k] = p[k, 2] <= h + tolerance
+            labels[k] = p[k, 2] <= height[cell] + tolerance
     return 0

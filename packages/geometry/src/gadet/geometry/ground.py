@@ -93,9 +93,6 @@ DEFAULT_FILL_PITS = False
 _EMPTY_BIN = np.int16(np.iinfo(np.int16).min)
 _EMPTY = np.int16(np.iinfo(np.int16).max)
 _N_CODES = 30000
-#: Columns per block of the compiled filter's pass along x: two (n_x + 2r, 64) int16 blocks
-#: (about 270 KB at the default grid) stay in the core's cache through the doubling steps.
-_BLOCK_COLUMNS = 64
 
 
 @runtime_checkable
@@ -522,16 +519,13 @@ def _estimate_compiled(p, grid, r, tolerance_m, fill_pits):
         _kernels.fill_pits(hmap, n_x, n_y, r, work.codes, *work.pits)
     height = np.empty((n_x, n_y), dtype=np.float32)
     _kernels.filter_decode(
-        hmap, n_x, n_y, r, q, offset, _filter_shifts(2 * r + 1), *work.compiled, work.codes,
-        height,
+        hmap, n_x, n_y, r, q, offset, _filter_shifts(2 * r + 1), *work.compiled, height
     )
     surface = GroundSurface(grid, height)
     if tolerance_m is None:
         return surface, None
     labels = np.empty(len(p), dtype=bool)
-    _kernels.label_points(
-        p, cell_of, work.codes.reshape(-1), q, offset, np.float32(tolerance_m), labels
-    )
+    _kernels.label_points(p, cell_of, height.reshape(-1), np.float32(tolerance_m), labels)
     return surface, labels
 
 
@@ -556,10 +550,11 @@ class _Workspace:
     bufs: tuple[np.ndarray, np.ndarray]  # (size,) int16 each: the filter's ping-pong buffers
     empty: np.ndarray  # (n_x, n_y) bool
     nan_bits: np.ndarray  # (n_x, n_y) int32
-    codes: np.ndarray  # (n_x, n_y) int16: the filtered codes (compiled path)
+    codes: np.ndarray  # (n_x, n_y) int16: scratch of the compiled pit fill
     pits: tuple[np.ndarray, np.ndarray]  # (n_x, n_y) int16 each: the pit fill's scratch
-    # the compiled filter's scratch: two column blocks, the x-pass result, two row buffers
-    compiled: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+    # the compiled filter's scratch: the ring of y-passes and its flags, two row buffers for
+    # the y-pass, the output row and the running prefix
+    compiled: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
 
 
 _WORK = threading.local()
@@ -584,11 +579,12 @@ def _workspace(n_x: int, n_y: int, r: int) -> _Workspace:
             codes=np.empty((n_x, n_y), dtype=np.int16),
             pits=(np.empty((n_x, n_y), dtype=np.int16), np.empty((n_x, n_y), dtype=np.int16)),
             compiled=(
-                np.empty((n_x + 2 * r, _BLOCK_COLUMNS), dtype=np.int16),
-                np.empty((n_x + 2 * r, _BLOCK_COLUMNS), dtype=np.int16),
-                np.empty((n_x, n_y + 2 * r), dtype=np.int16),
+                np.empty((2 * r + 1, n_y), dtype=np.int16),
+                np.empty(2 * r + 1, dtype=bool),
                 np.empty(n_y + 2 * r, dtype=np.int16),
                 np.empty(n_y + 2 * r, dtype=np.int16),
+                np.empty(n_y, dtype=np.int16),
+                np.empty(n_y, dtype=np.int16),
             ),
         )
         _WORK.cache = cached = (key, work)
