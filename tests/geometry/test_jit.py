@@ -99,6 +99,15 @@ def test_cell_edges_negative_zero_and_the_band_edges():
     a, b = both(edge, grid, window_m=0.3)
     assert_same(a, b)
     assert not a[1][0] and not a[1][2] and not a[1][5] and a[1][4]
+    # -0.0 on each axis, at a band that starts at 0 too; +0.0 beside it is inside
+    grid = BevGrid(x_min_m=0.0, x_max_m=4.0, y_min_m=0.0, y_max_m=2.0, z_min_m=0.0, z_max_m=3.0)
+    signed = np.array(
+        [[1.0, -0.0, 1.0, 0], [1.0, 0.0, 1.0, 0], [1.0, 1.0, -0.0, 0], [1.0, 1.0, 0.0, 0]],
+        dtype=np.float32,
+    )
+    a, b = both(signed, grid, window_m=0.3, tolerance_m=1.5)
+    assert_same(a, b)
+    assert a[1].tolist() == [False, True, False, True]
 
 
 def test_empty_all_outside_float64_and_strided_input():

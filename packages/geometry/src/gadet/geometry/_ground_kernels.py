@@ -135,10 +135,10 @@ def fill_pits(hmap, n_x, n_y, r, h_grid, d, e):
 
 
 @_njit
-def _negative_zero(fx, fy, fz):
-    return (
-        math.copysign(1.0, fx) < 0 or math.copysign(1.0, fy) < 0 or math.copysign(1.0, fz) < 0
-    )
+def _in_range(f, n):
+    """``0 <= f < n`` with ``-0.0`` and NaN outside: the numpy path's unsigned compare of the
+    float bits (``bits(f) < bits(n)``), as a sign-bit test and one ordered compare."""
+    return (math.copysign(1.0, f) > 0) & (f < n)
 
 
 @_njit
@@ -174,10 +174,8 @@ def bin_max(p, x0, y0, inv_cell, z0, inv_q, n_x, n_y, n_codes, r, hmap, cell_of)
         fx = (x - x0) * inv_cell
         fy = (y - y0) * inv_cell
         fz = (z - z0) * inv_q
-        # 0 <= f < n (False for NaN), and -0.0 outside as in the numpy path's unsigned compare
-        if not (fx >= 0 and fy >= 0 and fz >= 0 and fx < fnx and fy < fny and fz < fnc) or (
-            (fx == 0 or fy == 0 or fz == 0) and _negative_zero(fx, fy, fz)
-        ):
+        # non-short-circuit &: one well-predicted branch instead of six
+        if not (_in_range(fx, fnx) & _in_range(fy, fny) & _in_range(fz, fnc)):
             cell_of[k] = -1
             if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
                 bad = 1
@@ -187,8 +185,10 @@ def bin_max(p, x0, y0, inv_cell, z0, inv_q, n_x, n_y, n_codes, r, hmap, cell_of)
         code = np.int16(fz)
         cell_of[k] = i * n_y + j
         slot = (i + r) * y_p + (j + r)
-        if code > hmap[slot]:
-            hmap[slot] = code
+        # a branch-free max: successive points often share a cell, and a taken-or-not store
+        # would be mispredicted about half the time
+        h = hmap[slot]
+        hmap[slot] = code if code > h else h
     return bad
 
 
