@@ -130,6 +130,27 @@ def test_half_extents_bev_hand_worked():
     np.testing.assert_allclose(hy, [1, 2, 3 / np.sqrt(2), 1], atol=1e-12)
 
 
+def test_separation_bev_hand_worked_and_against_iou():
+    from gadet.geometry.boxes import separation_bev
+
+    a = np.array([0, 0, 0, 2, 2, 1, 0.0])  # the square [-1, 1]^2
+    b = np.array([[3, 0, 0, 2, 2, 1, 0], [1.5, 0, 0, 2, 2, 1, 0], [0, 0, 0, 1, 1, 1, 0.3],
+                  [1 + np.sqrt(2) - 0.1, 0, 0, 2, 2, 1, np.pi / 4]])
+    # 1 m apart; 0.5 m overlap; inside (overlap 1.5 on a's axes: the smaller square's
+    # 0.5 cos 0.3 + 0.5 sin 0.3 half-extent plus a's 1); a diamond's corner 0.1 m deep
+    np.testing.assert_allclose(
+        separation_bev(a, b),
+        [1.0, -0.5, -(1 + 0.5 * (np.cos(0.3) + np.sin(0.3))), -0.1], atol=1e-12)
+    rng = np.random.default_rng(0)
+    boxes = np.c_[rng.uniform(-4, 4, (2000, 2)), np.zeros(2000), rng.uniform(0.3, 5, (2000, 2)),
+                  np.ones(2000), rng.uniform(-np.pi, np.pi, 2000)]
+    gap = separation_bev(boxes[0], boxes[1:])
+    iou = iou_bev(boxes[:1], boxes[1:])[0]
+    clear = np.abs(gap) > 1e-9
+    assert clear.sum() > 1900 and (gap < 0).sum() > 100 and (gap > 0).sum() > 100
+    np.testing.assert_array_equal((gap < 0)[clear], (iou > 0)[clear])
+
+
 def test_iou_3d_hand_worked():
     a = unit_box()
     # same BEV, z offset by half the height: volume overlap 0.5, union 1.5

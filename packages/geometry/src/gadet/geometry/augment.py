@@ -62,6 +62,7 @@ from gadet.geometry.boxes import (
     points_in_boxes,
     rotate_z,
     scale,
+    separation_bev,
     wrap_angle,
 )
 
@@ -469,20 +470,37 @@ class _Scene:
         return idx[_near_mask(p[idx, 0], p[idx, 1], box)]
 
 
-def _overlaps(cand: np.ndarray, taken: np.ndarray, hx: np.ndarray, hy: np.ndarray) -> bool:
-    """``iou_bev(cand[None], taken).max() > 0``, the IoU computed only against the boxes whose
-    axis-aligned extents overlap ``cand``'s (``hx, hy``: :func:`half_extents_bev` of ``taken``).
+#: Pairs whose separating-axis gap (:func:`~gadet.geometry.boxes.separation_bev`) is within this
+#: of zero, metres, get the exact IoU in :func:`_overlaps`. Beyond it the sign of the gap decides:
+#: rectangles that overlap by 1 mm along every axis share an area of the order of 1e-6 m^2,
+#: far above the clipping's rounding (~1e-14 m^2 at these coordinates), so its IoU is positive.
+_SEPARATION_MARGIN_M = 1e-3
 
-    That is the candidate test inside ``iou_bev`` itself, in the same float64 operations, so
-    the answer is the same; it saves the call's fixed cost (about 0.3 ms) for the candidates far
-    from every box, which is most of them.
+
+def _overlaps(cand: np.ndarray, taken: np.ndarray, hx: np.ndarray, hy: np.ndarray) -> bool:
+    """``iou_bev(cand[None], taken).max() > 0``, without the exact IoU where a cheaper test is
+    sure (``hx, hy``: :func:`half_extents_bev` of ``taken``).
+
+    1. Boxes whose axis-aligned extents do not overlap ``cand``'s have IoU 0: that is the
+       candidate test inside ``iou_bev`` itself, in the same float64 operations.
+    2. Of the others, a separating-axis gap beyond ``_SEPARATION_MARGIN_M`` decides either
+       way; only pairs within it of touching get the polygon clipping, whose fixed cost
+       (about 1.4 ms for one pair) is most of a placement test.
+    So the answer is the same as the exact IoU's.
     """
     if not len(taken):
         return False
     chx, chy = half_extents_bev(cand[None])
     near = np.abs(cand[0] - taken[:, 0]) < chx + hx
     near &= np.abs(cand[1] - taken[:, 1]) < chy + hy
-    return bool(near.any()) and bool(iou_bev(cand[None], taken[near]).max() > 0.0)
+    if not near.any():
+        return False
+    near_boxes = taken[near]
+    gap = separation_bev(cand, near_boxes)
+    if (gap < -_SEPARATION_MARGIN_M).any():
+        return True
+    unsure = gap <= _SEPARATION_MARGIN_M
+    return bool(unsure.any()) and bool(iou_bev(cand[None], near_boxes[unsure]).max() > 0.0)
 
 
 def _rotate_boxes(box: np.ndarray, angles: np.ndarray) -> np.ndarray:

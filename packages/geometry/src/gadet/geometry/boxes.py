@@ -31,6 +31,7 @@ __all__ = [
     "iou_bev",
     "iou_3d",
     "half_extents_bev",
+    "separation_bev",
     "nms_bev",
     "flip_y",
     "rotate_z",
@@ -283,6 +284,40 @@ def half_extents_bev(boxes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """
     c, s = np.abs(np.cos(boxes[:, 6])), np.abs(np.sin(boxes[:, 6]))
     return 0.5 * (boxes[:, 3] * c + boxes[:, 4] * s), 0.5 * (boxes[:, 3] * s + boxes[:, 4] * c)
+
+
+def separation_bev(box: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+    """Separating-axis gap between one box's BEV rectangle and each of ``boxes``'.
+
+    Both rectangles are projected onto the four edge normals (two per box); the gap along an
+    axis is the distance between the projections (negative when they overlap), and the result
+    is the largest of the four. By the separating-axis theorem the rectangles' interiors
+    intersect exactly when it is negative: it is then minus the smallest overlap of the
+    projections, and when positive, a distance the rectangles are apart along some axis (at
+    most the true distance between them).
+
+    Parameters
+    ----------
+    box : ndarray of shape (7,)
+    boxes : ndarray of shape (K, 7)
+
+    Returns
+    -------
+    ndarray of shape (K,), float64
+        Metres.
+    """
+    a = np.asarray(box, np.float64)
+    b = np.asarray(boxes, np.float64).reshape(-1, 7)
+    ca, sa = np.cos(a[6]), np.sin(a[6])
+    cb, sb = np.cos(b[:, 6]), np.sin(b[:, 6])
+    dx, dy = b[:, 0] - a[0], b[:, 1] - a[1]
+    gap = np.full(len(b), -np.inf)
+    # the four axes: a's length and width directions, then b's
+    for ux, uy in ((ca, sa), (-sa, ca), (cb, sb), (-sb, cb)):
+        half_a = 0.5 * (a[3] * np.abs(ca * ux + sa * uy) + a[4] * np.abs(-sa * ux + ca * uy))
+        half_b = 0.5 * (b[:, 3] * np.abs(cb * ux + sb * uy) + b[:, 4] * np.abs(-sb * ux + cb * uy))
+        np.maximum(gap, np.abs(dx * ux + dy * uy) - half_a - half_b, out=gap)
+    return gap
 
 
 def _candidate_pairs(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -129,3 +129,18 @@ def fill_from_features(height, ft0, ft1, out):
         for j in range(n1):
             out[i, j] = height[ft0[i, j], ft1[i, j]]
 
+
+
+@_njit
+def fill_from_features_within(height, ft0, ft1, k2, out):
+    """``out[i, j] = height[ft0[i, j], ft1[i, j]]`` where that cell lies within ``sqrt(k2)``
+    cells (squared Euclidean distance ``<= k2``, float64 as in ``fill_within``), else NaN."""
+    n0, n1 = height.shape
+    nan = np.float32(np.nan)
+    for i in range(n0):
+        for j in range(n1):
+            a = ft0[i, j]
+            b = ft1[i, j]
+            di = a - i
+            dj = b - j
+            out[i, j] = nan if np.float64(di * di + dj * dj) > k2 else height[a, b]

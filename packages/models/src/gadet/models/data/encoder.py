@@ -460,6 +460,12 @@ def fill_within(height: np.ndarray, k_cells: float) -> np.ndarray:
     if not invalid.any() or invalid.all() or k_cells <= 0:
         return height.copy()
     ii, jj = _nearest_valid(invalid)
+    if numba_enabled():
+        from gadet.models.data import _kernels  # imports numba
+
+        out = np.empty(height.shape, np.float32)
+        _kernels.fill_from_features_within(height, ii, jj, float(k_cells) ** 2, out)
+        return out
     di = ii - np.arange(height.shape[0])[:, None]
     dj = jj - np.arange(height.shape[1])[None, :]
     far = (di * di + dj * dj) > float(k_cells) ** 2

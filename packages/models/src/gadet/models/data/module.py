@@ -85,6 +85,12 @@ class ShardDataModule(L.LightningDataModule):
         Global scale range.
     seed : int
         Root of every rng (shards, shuffle, augmentation, RANSAC).
+    retain_freed_memory : bool
+        Let the processes that run the loader (its workers, or this one with
+        ``num_workers=0``) keep their freed heap memory instead of returning it to the kernel
+        after every frame (glibc ``mallopt``; see ``gadet.models.data._memory``). It saves
+        about 900 page faults per 360-degree frame; the price is a resident size that stays
+        at its peak.
     """
 
     def __init__(
@@ -119,6 +125,7 @@ class ShardDataModule(L.LightningDataModule):
         rotation_max_deg: float = 45.0,
         scale_range: list[float] = [0.95, 1.05],  # noqa: B006
         seed: int = 0,
+        retain_freed_memory: bool = True,
     ) -> None:
         super().__init__()
         self.save_hyperparameters()
@@ -163,6 +170,7 @@ class ShardDataModule(L.LightningDataModule):
         self.epoch_length = epoch_length
         self.shuffle_buffer = shuffle_buffer
         self.seed = seed
+        self.retain_freed_memory = bool(retain_freed_memory)
         self.gt_database_path = gt_database
         self.gt_database_split = gt_database_split
         self._urls: dict[str, list[str]] = {}
@@ -246,6 +254,7 @@ class ShardDataModule(L.LightningDataModule):
             batch_size=self.batch_size, resampled=train,
             batches_per_epoch=self.epoch_length if train else None,
             shuffle_buffer=self.shuffle_buffer, seed=self.seed, rank=rank, world_size=world,
+            retain_freed_memory=self.retain_freed_memory,
         )
         return ShardStream(
             self._urls[split], encoder=self.encoder, settings=settings,

@@ -39,6 +39,7 @@ import webdataset as wds
 from torch.utils.data import IterableDataset
 
 from gadet.datasets.frame import Frame, ObjectMeta
+from gadet.models.data._memory import retain_freed_memory
 from gadet.models.data.augment import AugmentSettings, augment_frame
 from gadet.models.data.encoder import FrameEncoder, collate
 
@@ -163,6 +164,10 @@ class StreamSettings:
         Root of every rng.
     rank, world_size : int
         This process's place in the DDP world (taken in the main process).
+    retain_freed_memory : bool
+        Let the process that iterates the stream keep its freed heap memory
+        (:func:`gadet.models.data._memory.retain_freed_memory`): about 900 fewer page faults
+        per frame, for a resident size that stays at its peak.
     """
 
     batch_size: int
@@ -172,6 +177,7 @@ class StreamSettings:
     seed: int = 0
     rank: int = 0
     world_size: int = 1
+    retain_freed_memory: bool = True
 
     def __post_init__(self) -> None:
         if self.batch_size < 1:
@@ -288,6 +294,8 @@ class ShardStream(IterableDataset):
         return wds.DataPipeline(*stages)
 
     def __iter__(self):
+        if self.settings.retain_freed_memory:
+            retain_freed_memory()
         worker, n_workers = self._worker()
         if self.settings.resampled and self.worker_batches(worker, n_workers) == 0:
             return iter(())
