@@ -6,12 +6,15 @@ multiply-add: numba compiles without ``fastmath``), the same int16 codes, and an
 min filter. ``tests/geometry/test_jit.py`` compares both paths on real and random frames.
 
 The buffers follow the numpy path's layout: the height map is an int16 buffer padded by ``r``
-empty cells on each side, ``(n_x + 2 r, n_y + 2 r)``, flattened.
+empty cells on each side, ``(n_x + 2 r, n_y + 2 r)``, flattened. The filter itself is laid out
+differently from the numpy path (one streaming pass over the rows, van Herk / Gil-Werman along x;
+see :func:`filter_decode`): a min is exact in any order, so only the decoding has to match.
 
 This module imports numba; ``gadet.geometry.ground`` imports it only when
 :func:`gadet.geometry._jit.numba_enabled`. The inner loops are small functions over 1-D arrays
 with offsets taken as slices: an index computed inside the loop (``a[c + sh]``) keeps LLVM from
-vectorising it, a slice (``a[sh:][c]``) does not (about 5x on the pass along y).
+vectorising it, a slice (``a[sh:][c]``) does not (about 5x on the pass along y). The per-point
+loops index with unsigned integers, which spares numba's wrap-around of negative indices.
 """
 
 from __future__ import annotations
@@ -184,7 +187,8 @@ def bin_max(p, x0, y0, inv_cell, z0, inv_q, n_x, n_y, n_codes, r, hmap, cell_of)
         j = np.int32(fy)
         code = np.int16(fz)
         cell_of[k] = i * n_y + j
-        slot = (i + r) * y_p + (j + r)
+        # unsigned: numba's wrap-around of negative indices costs about 15 % of the loop
+        slot = np.uint64((i + r) * y_p + (j + r))
         # a branch-free max: successive points often share a cell, and a taken-or-not store
         # would be mispredicted about half the time
         h = hmap[slot]
@@ -347,5 +351,5 @@ def label_points(p, cell_of, height, tolerance, labels):
         if cell < 0:
             labels[k] = False
         else:
-            labels[k] = p[k, 2] <= height[cell] + tolerance
+            labels[k] = p[k, 2] <= height[np.uint64(cell)] + tolerance  # no wrap-around
     return 0
