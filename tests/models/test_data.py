@@ -176,6 +176,36 @@ def test_encoder_crops_points_and_filters_gt():
     assert cls.tolist() == [2, IGNORED_CLASS, 0]
 
 
+@pytest.mark.parametrize("grid", [BevGrid(cell_size_m=0.2),
+                                  BevGrid(x_min_m=-0.1, x_max_m=30.3, y_min_m=-7.7, y_max_m=7.7,
+                                          z_min_m=-2.1, z_max_m=1.3, cell_size_m=0.2)])
+def test_compiled_crop_is_the_numpy_one(grid, monkeypatch, repo_root):
+    """Bounds that float32 cannot hold exactly (0.1, 7.7, ...) are compared as NumPy does."""
+    from gadet.geometry import _jit
+
+    sweep = repo_root / "../shared/data/kitti_object/training/velodyne/000003.bin"
+    real = np.fromfile(sweep, np.float32).reshape(-1, 4)
+    rng = np.random.default_rng(0)
+    edges = np.array([grid.x_min_m, grid.x_max_m, grid.y_min_m, grid.y_max_m], np.float32)
+    odd = rng.uniform(-60, 60, (20_000, 4)).astype(np.float32)
+    odd[:4000, 0] = rng.choice(edges, 4000)  # exactly on the bounds
+    odd[4000:5000, 1] = rng.choice(edges, 1000)
+    odd[5000:5100] = np.nan
+    odd[5100:5200, 2] = [grid.z_min_m, grid.z_max_m] * 50
+    encoder = FrameEncoder(grid=grid, classes=["Car"], anchor_sizes={"Car": [3.9, 1.6, 1.56]})
+    for pts in (real, odd, odd[::3], real[:0]):
+        out = {}
+        for flag in ("0", "1"):
+            monkeypatch.setenv("GADET_NUMBA", flag)
+            _jit.numba_enabled.cache_clear()
+            out[flag] = encoder.crop_points(pts)
+        monkeypatch.delenv("GADET_NUMBA")
+        _jit.numba_enabled.cache_clear()
+        assert out["1"].dtype == np.float32 and out["1"].flags.c_contiguous
+        np.testing.assert_array_equal(out["0"], out["1"])
+    assert 0 < len(encoder.crop_points(real)) < len(real)
+
+
 def test_encoder_rejects_bad_settings_and_input():
     with pytest.raises(ValueError, match="missing \\['Cyclist'\\]"):
         FrameEncoder(grid=TINY_GRID, classes=["Car", "Cyclist"], anchor_sizes={"Car": [4, 2, 1.5]})

@@ -75,12 +75,47 @@ def box_points(order, starts, n_b, a0, a1, b0, b1, xyz, is_ground, want_ground, 
 
 
 @numba.njit(cache=True, nogil=True)
+def finite_bounds(x, y):
+    """``(any, x_min, y_min, x_max, y_max)`` over the rows where ``x`` and ``y`` are both finite
+    (float32 min and max are exact, so NumPy's ``x[finite].min()`` and so on)."""
+    found = False
+    x_lo = x_hi = y_lo = y_hi = np.float32(0)
+    for k in range(x.shape[0]):
+        a = x[k]
+        b = y[k]
+        if not (math.isfinite(a) and math.isfinite(b)):
+            continue
+        if not found:
+            x_lo = x_hi = a
+            y_lo = y_hi = b
+            found = True
+            continue
+        x_lo = min(x_lo, a)
+        x_hi = max(x_hi, a)
+        y_lo = min(y_lo, b)
+        y_hi = max(y_hi, b)
+    return found, x_lo, y_lo, x_hi, y_hi
+
+
+@numba.njit(cache=True, nogil=True)
+def _cell(v, n):
+    """``clip(floor(v), 0, n - 1)`` of a float32 ``v`` that is not NaN, as an int: below 1 it
+    is 0 (floor <= 0), from ``n`` on it is ``n - 1``, and in between truncation is the floor."""
+    if v < 1:
+        return 0
+    if v >= n:
+        return n - 1
+    return np.int64(v)
+
+
+@numba.njit(cache=True, nogil=True)
 def index_order(x, y, x0, y0, cell_m, n_a, n_b, order, starts):
     """``_PointIndex.build``'s ``order`` and ``starts`` (N,) and (n_a * n_b + 1,), in place.
 
     The key of a point is ``clip(floor((x - x0) / cell_m), 0, n_a - 1) * n_b + (same along y)``
-    in float32 arithmetic, as NumPy evaluates it on float32 ``x`` with Python-float ``x0`` and
-    ``cell_m``; NaN gives key 0 and an infinite coordinate the edge cell, as there.
+    with the quotient in float32, as NumPy evaluates it on float32 ``x`` with Python-float
+    ``x0`` and ``cell_m``; a NaN coordinate gives key 0 and an infinite one the edge cell, as
+    there (``np.nan_to_num`` of the key, ``np.clip`` of infinities).
 
     Parameters
     ----------
@@ -93,25 +128,12 @@ def index_order(x, y, x0, y0, cell_m, n_a, n_b, order, starts):
         Out: ``order[starts[c] : starts[c + 1]]`` are the points of cell ``c``; zeroed here.
     """
     n = x.shape[0]
-    keys = np.empty(n, np.int64)
-    top_a = np.float32(n_a - 1)
-    top_b = np.float32(n_b - 1)
-    fnb = np.float32(n_b)
+    keys = np.empty(n, np.int32)
     starts[:] = 0
     for k in range(n):
-        a = np.floor(np.float32(np.float32(x[k] - x0) / cell_m))
-        b = np.floor(np.float32(np.float32(y[k] - y0) / cell_m))
-        # np.clip: NaN passes through; comparisons with NaN are False
-        if a < 0:
-            a = np.float32(0)
-        elif a > top_a:
-            a = top_a
-        if b < 0:
-            b = np.float32(0)
-        elif b > top_b:
-            b = top_b
-        key = np.float32(a * fnb + b)
-        c = 0 if math.isnan(key) else np.int64(key)
+        u = np.float32(np.float32(x[k] - x0) / cell_m)
+        v = np.float32(np.float32(y[k] - y0) / cell_m)
+        c = 0 if (u != u or v != v) else _cell(u, n_a) * n_b + _cell(v, n_b)
         keys[k] = c
         starts[c + 1] += 1
     for c in range(1, starts.shape[0]):

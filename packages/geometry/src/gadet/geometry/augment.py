@@ -350,20 +350,29 @@ class _PointIndex:
     @staticmethod
     def build(x: np.ndarray, y: np.ndarray) -> _PointIndex:
         """Index points by their (finite) coordinates ``x``, ``y`` (N,)."""
-        finite = np.isfinite(x) & np.isfinite(y)
-        if not finite.any():
+        compiled = numba_enabled() and x.dtype == y.dtype == np.float32
+        if compiled:
+            from gadet.geometry import _augment_kernels  # imports numba
+
+            found, *bounds = _augment_kernels.finite_bounds(x, y)
+            x_lo, y_lo, x_hi, y_hi = (float(v) for v in bounds)
+        else:
+            finite = np.isfinite(x) & np.isfinite(y)
+            found = finite.any()
+            if found:
+                x_lo, y_lo = float(x[finite].min()), float(y[finite].min())
+                x_hi, y_hi = float(x[finite].max()), float(y[finite].max())
+        if not found:
             x0 = y0 = 0.0
             extent = 1.0
         else:
-            x0, y0 = float(x[finite].min()), float(y[finite].min())
-            extent = max(float(x[finite].max()) - x0, float(y[finite].max()) - y0, 1.0)
+            x0, y0 = x_lo, y_lo
+            extent = max(x_hi - x0, y_hi - y0, 1.0)
         cell_m = _INDEX_CELL_M
         while (int(extent / cell_m) + 1) ** 2 > _INDEX_MAX_CELLS:
             cell_m *= 2.0
         n_a = n_b = int(extent / cell_m) + 1
-        if numba_enabled() and x.dtype == y.dtype == np.float32:
-            from gadet.geometry import _augment_kernels  # imports numba
-
+        if compiled:
             order = np.empty(len(x), np.int64)
             starts = np.empty(n_a * n_b + 1, np.int64)
             _augment_kernels.index_order(
@@ -419,8 +428,11 @@ class _Scene:
     def _prepare(self) -> None:
         p = self._points
         self.is_ground = np.asarray(self._ground.is_ground(p, tolerance_m=self._tolerance_m), bool)
-        self.xyz = np.ascontiguousarray(p[:, :3], dtype=np.float32)
-        self.x32, self.y32 = self.xyz[:, 0].copy(), self.xyz[:, 1].copy()
+        if p.dtype == np.float32:
+            self.xyz = p  # read in place: the queries and the index take columns 0 to 2
+        else:
+            self.xyz = np.ascontiguousarray(p[:, :3], dtype=np.float32)
+        self.x32, self.y32 = self.xyz[:, 0], self.xyz[:, 1]
         self.index = _PointIndex.build(self.x32, self.y32)
         self._z_buffer = np.empty(len(p), np.float32)  # the compiled queries' output
         self._ready = True
@@ -435,7 +447,7 @@ class _Scene:
         idx = self._square(box)
         idx = idx[self.is_ground[idx] == ground]
         idx = idx[_near_mask(self.x32[idx], self.y32[idx], box)]
-        return self.xyz[idx]
+        return self.xyz[idx, :3]
 
     def z_inside(self, box: np.ndarray, *, ground: bool, first_only: bool = False) -> np.ndarray:
         """z (float32) of the ground (or non-ground) points inside ``box``; with ``first_only``

@@ -144,3 +144,30 @@ def fill_from_features_within(height, ft0, ft1, k2, out):
             di = a - i
             dj = b - j
             out[i, j] = nan if np.float64(di * di + dj * dj) > k2 else height[a, b]
+
+
+@_njit
+def crop_rows(points, x0, x1, y0, y1, z0, z1, keep):
+    """``keep[k]`` = row k lies in ``[x0, x1) x [y0, y1) x [z0, z1)`` (float32 compares, False
+    for NaN); returns how many do. ``points`` is (N, >=3) float32."""
+    n = 0
+    for k in range(points.shape[0]):
+        x = points[k, 0]
+        y = points[k, 1]
+        z = points[k, 2]
+        inside = (x >= x0) & (x < x1) & (y >= y0) & (y < y1) & (z >= z0) & (z < z1)
+        keep[k] = inside
+        n += inside
+    return n
+
+
+@_njit
+def gather_rows(points, keep, out):
+    """``out[:] = points[keep]`` row by row, in order."""
+    m = 0
+    width = points.shape[1]
+    for k in range(points.shape[0]):
+        if keep[k]:
+            for c in range(width):
+                out[m, c] = points[k, c]
+            m += 1
