@@ -199,9 +199,7 @@ def _compiled_bev():
 
     import numba
 
-    @numba.njit(cache=True, nogil=True)
-    def outside(f, bound):
-        return not (f >= 0 and f < bound) or (f == 0 and math.copysign(1.0, f) < 0)
+    from gadet.geometry._ground_kernels import _in_range
 
     @numba.njit(cache=True, nogil=True)
     def kernel(p, x_min, y_min, inv, z0, inv_q, n_x, n_y, n_codes, height, slice_min,
@@ -210,24 +208,27 @@ def _compiled_bev():
         bx = np.float32(n_x)
         by = np.float32(n_y)
         bz = np.float32(n_codes)
+        top = np.float32(n_slices)
         in_slices[:] = 0
         for k in range(p.shape[0]):
             fx = (p[k, 0] - x_min) * inv
             fy = (p[k, 1] - y_min) * inv
             fz = (p[k, 2] - z0) * inv_q
-            if outside(fx, bx) or outside(fy, by) or outside(fz, bz):
+            # one branch for the three axes (non-short-circuit &), as the surface's binning
+            if not (_in_range(fx, bx) & _in_range(fy, by) & _in_range(fz, bz)):
                 continue
-            lin = np.int64(fx) * n_y + np.int64(fy)
+            # unsigned: numba's wrap-around of negative indices costs a few % of the loop
+            lin = np.uint64(np.int64(fx) * n_y + np.int64(fy))
             counts[lin] += 1
             rel = p[k, 2] - height[lin]
             rel = rel - slice_min
             rel = rel / thickness
-            if not (rel >= 0 and rel < n_slices):
+            if not ((rel >= 0) & (rel < top)):
                 continue
-            s = math.floor(rel)
-            frac = np.float32(rel - s)
-            if frac > out[s, lin]:
-                out[s, lin] = frac
+            s = np.uint64(rel)  # the floor: rel >= 0
+            frac = np.float32(rel - math.floor(rel))
+            o = out[s, lin]
+            out[s, lin] = frac if frac > o else o  # branch-free: neighbours share cells
             in_slices[lin] += 1
         cap = density.shape[0] - 1
         for c in range(n_cells):
