@@ -7,7 +7,7 @@ import pytest
 
 from gadet.geometry import _jit
 from gadet.geometry.grid import BevGrid
-from gadet.geometry.ground import _estimate
+from gadet.geometry.ground import GroundSurface, _estimate
 
 DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data"
 FRAMES = sorted((DATA / "kitti_object/training/velodyne").glob("*.bin"))
@@ -132,3 +132,100 @@ def test_non_finite_is_refused_by_both(compiled):
     pts[7, 2] = -np.inf  # outside the band too, but still refused
     with pytest.raises(ValueError, match="row 7"):
         _estimate(pts, BevGrid(), 1.9, tolerance_m=None, compiled=compiled)
+
+
+# --- GroundSurface.height_at / is_ground: the compiled look-ups against the numpy code ---
+
+
+def assert_same_lookups(surface, points, tolerance_m=0.2):
+    """Both paths of is_ground (points (N, >=3)) and height_at (their first two columns)."""
+    assert surface._compiles(points)  # the case under test really is compiled
+    a = surface._is_ground(points, tolerance_m, compiled=False)
+    b = surface._is_ground(points, tolerance_m, compiled=True)
+    assert a.dtype == b.dtype == bool and a.shape == b.shape == (len(points),)
+    np.testing.assert_array_equal(a, b)
+    ha = surface._height_at(points[:, :2], compiled=False)
+    hb = surface._height_at(points[:, :2], compiled=True)
+    assert ha.dtype == hb.dtype == np.float32
+    np.testing.assert_array_equal(ha.view(np.uint32), hb.view(np.uint32))  # NaN bits too
+    return a, ha
+
+
+@pytest.mark.parametrize("path", FRAMES, ids=[p.stem for p in FRAMES])
+def test_lookups_on_real_kitti_frames(path):
+    # GT sampling's use: is_ground on the full (N, 4) float32 sweep, height_at on float64
+    # positions around the points (valid cells, empty cells and the region's outside)
+    points = np.fromfile(path, dtype=np.float32).reshape(-1, 4)
+    grid = BevGrid(cell_size_m=0.2)
+    surface = _estimate(points, grid, 1.9, tolerance_m=None, compiled=False)[0]
+    labels, _ = assert_same_lookups(surface, points)
+    assert 0.3 < labels.mean() < 0.8
+    rng = np.random.default_rng(len(points))
+    xy = points[rng.integers(0, len(points), 20_000), :2] + rng.normal(0, 1.0, (20_000, 2))
+    _, h = assert_same_lookups(surface, np.c_[xy, np.zeros(len(xy))])  # float64
+    assert 0.2 < np.isnan(h).mean() < 0.8
+
+
+def test_lookups_on_edges_non_finite_signed_zero_dtypes_and_views():
+    rng = np.random.default_rng(11)
+    for grid in (
+        BevGrid(x_min_m=-7.3, x_max_m=12.1, y_min_m=-3.0, y_max_m=9.4, cell_size_m=0.2),
+        BevGrid(x_min_m=0.0, x_max_m=4.0, y_min_m=0.0, y_max_m=2.0, z_min_m=0.0, z_max_m=3.0),
+    ):
+        n_x, n_y = grid.shape
+        height = rng.uniform(-1, 1, (n_x, n_y)).astype(np.float32)
+        height[rng.random((n_x, n_y)) < 0.3] = np.nan  # invalid cells
+        surface = GroundSurface(grid, height)
+        n = 4000
+        lo = [grid.x_min_m - 1, grid.y_min_m - 1, grid.z_min_m - 0.5]
+        hi = [grid.x_max_m + 1, grid.y_max_m + 1, grid.z_max_m + 0.5]
+        pts = rng.uniform(lo, hi, (n, 3))
+        # exact cell edges and the region's and band's edges, and the floats beside them
+        k = rng.integers(-1, n_x + 2, n // 4)
+        edge = grid.x_min_m + k * grid.cell_size_m
+        pts[: n // 4, 0] = edge
+        pts[n // 4 : n // 2, 0] = np.nextafter(edge.astype(np.float32), np.float32(-np.inf))
+        pts[n // 2 : n // 2 + 50, 1] = grid.y_max_m
+        pts[n // 2 + 50 : n // 2 + 100, 1] = grid.y_min_m
+        pts[n // 2 + 100 : n // 2 + 150, 2] = grid.z_min_m
+        pts[n // 2 + 150 : n // 2 + 200, 2] = grid.z_max_m
+        # z exactly at h + tolerance (in float32) at the centres of the first 60 cells
+        m, rows = np.arange(60), slice(n // 2 + 200, n // 2 + 260)
+        pts[rows, 0] = grid.x_min_m + (m // n_y + 0.5) * grid.cell_size_m
+        pts[rows, 1] = grid.y_min_m + (m % n_y + 0.5) * grid.cell_size_m
+        pts[rows, 2] = height.reshape(-1)[:60] + np.float32(0.2)
+        # float64 just below an edge that rounds onto it in float32
+        pts[n // 2 + 260 : n // 2 + 300, 1] = grid.y_min_m + 3 * grid.cell_size_m - 1e-9
+        special = [np.nan, np.inf, -np.inf, -0.0, 0.0]
+        for axis in range(3):
+            rows = rng.choice(n, 100, replace=False)
+            pts[rows, axis] = rng.choice(special, 100)
+        for p in (pts, pts.astype(np.float32)):
+            assert_same_lookups(surface, p)
+            wide = np.zeros((n, 6), p.dtype)
+            wide[:, :3] = p
+            wide[:, 3] = 1
+            assert_same_lookups(surface, wide[:, :4])  # (N, 4), a strided view
+            assert_same_lookups(surface, wide[::-2, :4])  # negative strides
+            assert_same_lookups(surface, np.asfortranarray(p))
+            assert_same_lookups(surface, p[:0])  # empty
+        # -0.0 at a region (or band) that starts at +0.0 is outside, +0.0 inside
+        if grid.x_min_m == 0.0:
+            signed = np.array([[-0.0, 1.0, 1.0], [0.0, 1.0, 1.0], [1.0, -0.0, 1.0],
+                               [1.0, 0.0, 1.0], [1.0, 1.0, -0.0], [1.0, 1.0, 0.0]], np.float32)
+            height[:] = 2.0
+            labels, h = assert_same_lookups(GroundSurface(grid, height), signed)
+            assert labels.tolist() == [False, True, False, True, False, True]
+            assert np.isnan(h).tolist() == [True, False, True, False, False, False]
+
+
+def test_lookups_fall_back_to_numpy_for_other_dtypes():
+    grid = BevGrid(x_min_m=-5, x_max_m=5, y_min_m=-4, y_max_m=4)
+    height = np.zeros(grid.shape, np.float32)
+    surface = GroundSurface(grid, height)
+    pts = np.array([[1, 2, 0], [7, 0, 0], [-1, -1, 1]])
+    for p in (pts, pts.astype(np.float16), pts.astype(">f4")):
+        assert not surface._compiles(p)
+        assert surface.is_ground(p, tolerance_m=0.2).tolist() == [True, False, False]
+        assert np.isnan(surface.height_at(p)).tolist() == [False, True, False]
+    assert not GroundSurface(grid, height.astype(np.float64))._compiles(pts.astype(np.float32))

@@ -23,6 +23,9 @@ import math
 
 import numba
 import numpy as np
+from llvmlite import ir
+from numba import types
+from numba.extending import intrinsic
 
 _EMPTY_BIN = np.int16(np.iinfo(np.int16).min)
 _EMPTY = np.int16(np.iinfo(np.int16).max)
@@ -142,6 +145,18 @@ def _in_range(f, n):
     """``0 <= f < n`` with ``-0.0`` and NaN outside: the numpy path's unsigned compare of the
     float bits (``bits(f) < bits(n)``), as a sign-bit test and one ordered compare."""
     return (math.copysign(1.0, f) > 0) & (f < n)
+
+
+@intrinsic
+def _bits(typingctx, f):
+    """The bit pattern of a float32 as uint32 (a register move)."""
+    if f != types.float32:
+        return None
+
+    def codegen(context, builder, sig, args):
+        return builder.bitcast(args[0], ir.IntType(32))
+
+    return types.uint32(types.float32), codegen
 
 
 @_njit
@@ -352,4 +367,73 @@ def label_points(p, cell_of, height, tolerance, labels):
             labels[k] = False
         else:
             labels[k] = p[k, 2] <= height[np.uint64(cell)] + tolerance  # no wrap-around
+    return 0
+
+
+@_njit
+def heights_at(xy, x0, y0, inv_cell, n_x, n_y, height, out):
+    """``out[k]`` = the surface height of position k's cell, NaN outside the region: the numpy
+    path's ``GroundSurface.height_at`` (``_cells`` and the gather) in one loop.
+
+    The region test is the numpy path's own, ``bits(f) < bits(n)`` unsigned on the float32 bit
+    patterns (``-0.0``, negatives and NaN outside), one compare per axis.
+
+    Parameters
+    ----------
+    xy : ndarray of shape (N, >=2), float32 or float64
+        Positions, metres; each coordinate is rounded to float32 first, as the numpy path does.
+    x0, y0, inv_cell : float32
+        The region's corner and ``1 / cell_size``.
+    n_x, n_y : int
+        The grid's shape.
+    height : ndarray of shape (n_x, n_y), float32
+        The surface (NaN in invalid cells).
+    out : ndarray of shape (N,), float32
+        Out.
+    """
+    bx = _bits(np.float32(n_x))
+    by = _bits(np.float32(n_y))
+    nan = np.float32(np.nan)
+    for k in range(xy.shape[0]):
+        fx = (np.float32(xy[k, 0]) - x0) * inv_cell
+        fy = (np.float32(xy[k, 1]) - y0) * inv_cell
+        if (_bits(fx) < bx) & (_bits(fy) < by):  # non-short-circuit: one branch
+            out[k] = height[np.uint64(np.int32(fx)), np.uint64(np.int32(fy))]
+        else:
+            out[k] = nan
+    return 0
+
+
+@_njit
+def ground_labels(p, x0, y0, inv_cell, z0, inv_q, n_x, n_y, n_codes, height, tolerance, out):
+    """``out[k] = z_k <= height(cell_k) + tolerance`` in float32, False outside the region or
+    the z band: the numpy path's ``GroundSurface.is_ground`` in one loop (region test as in
+    :func:`heights_at`).
+
+    Parameters
+    ----------
+    p : ndarray of shape (N, >=3), float32 or float64
+        Points, metres; each coordinate is rounded to float32 first, as the numpy path does.
+    x0, y0, inv_cell, z0, inv_q : float32
+        The region's corner, ``1 / cell_size`` and the height code's scale (for the band).
+    n_x, n_y, n_codes : int
+        The grid's shape and the number of height codes.
+    height : ndarray of shape (n_x, n_y), float32
+        The surface (NaN in invalid cells: no point there is ground).
+    tolerance : float32
+    out : ndarray of shape (N,), bool
+        Out.
+    """
+    bx = _bits(np.float32(n_x))
+    by = _bits(np.float32(n_y))
+    bz = _bits(np.float32(n_codes))
+    for k in range(p.shape[0]):
+        z = np.float32(p[k, 2])
+        fx = (np.float32(p[k, 0]) - x0) * inv_cell
+        fy = (np.float32(p[k, 1]) - y0) * inv_cell
+        fz = (z - z0) * inv_q
+        if (_bits(fx) < bx) & (_bits(fy) < by) & (_bits(fz) < bz):
+            out[k] = z <= height[np.uint64(np.int32(fx)), np.uint64(np.int32(fy))] + tolerance
+        else:
+            out[k] = False
     return 0

@@ -19,7 +19,9 @@ the fused kernels of :mod:`gadet.geometry._ground_kernels` take about 3 ms (0.62
 their previous version, timed interleaved in one process: binning 1.8 -> 1.0 ms, filter and
 decoding 2.2 -> 1.2 ms, labels 0.5 -> 0.4 ms) and give the same surface and labels bit for bit;
 a naive ``np.maximum.at`` + ``scipy.ndimage.minimum_filter`` version takes about 25 ms on the
-same machine. Three choices make the numpy code fast:
+same machine. The point look-ups (:meth:`GroundSurface.is_ground`, :meth:`GroundSurface.height_at`)
+have compiled twins too, about 6x faster than their numpy code and bit-equal. Three choices make
+the numpy code fast:
 
 - Heights are binned as int16 codes, ``floor((z - z_min) / quantum)`` with
   ``quantum = (z_max - z_min) / 30000`` (0.2 mm for the default 6 m band, far below the lidar's
@@ -142,10 +144,14 @@ def height_codes_scale(grid: BevGrid) -> tuple[np.float32, np.float32]:
     return np.float32(grid.z_min_m), np.float32(1.0 / quantum)
 
 
-def _xyz(points, what: str) -> np.ndarray:
-    p = np.asarray(points)
+def _check_xyz(p: np.ndarray, what: str) -> None:
     if p.ndim != 2 or p.shape[1] < 3:
         raise ValueError(f"{what}: expected points of shape (N, >=3) [x, y, z, ...], got {p.shape}")
+
+
+def _xyz(points, what: str) -> np.ndarray:
+    p = np.asarray(points)
+    _check_xyz(p, what)
     if p.dtype != np.float32:
         p = p.astype(np.float32)
     return p
@@ -246,14 +252,42 @@ class GroundSurface:
         -------
         ndarray of shape (N,), float32
             The surface height of each position's cell; NaN outside the region or in invalid cells.
+
+        Notes
+        -----
+        With numba (float32 or float64 positions), one compiled loop gives the numpy code's
+        result bit for bit: 0.21-0.22 ms against 1.15-1.25 ms for 20k float64 positions on a 0.2 m
+        KITTI surface (medians of two runs, one core, interleaved in one process).
         """
         q = np.asarray(xy)
         if q.ndim != 2 or q.shape[1] < 2:
             raise ValueError(f"height_at: expected xy of shape (N, >=2), got {q.shape}")
+        return self._height_at(q)
+
+    def _height_at(self, q: np.ndarray, *, compiled: bool | None = None) -> np.ndarray:
+        """:meth:`height_at` of checked positions; ``compiled`` picks the numba kernel (default:
+        :func:`gadet.geometry._jit.numba_enabled`) or the numpy code, the reference."""
+        z_mid = np.float32(0.5 * (self.grid.z_min_m + self.grid.z_max_m))  # any z inside the band
+        if (numba_enabled() if compiled is None else compiled) and self._compiles(q):
+            z0, inv_q = height_codes_scale(self.grid)
+            if np.array((z_mid - z0) * inv_q).view(np.uint32) < _float_bits(_N_CODES):
+                from gadet.geometry import _ground_kernels as _kernels  # imports numba
+
+                out = np.empty(len(q), dtype=np.float32)
+                _kernels.heights_at(
+                    q, np.float32(self.grid.x_min_m), np.float32(self.grid.y_min_m),
+                    np.float32(1.0 / self.grid.cell_size_m), *self.grid.shape, self.height, out,
+                )
+                return out
         p = np.zeros((len(q), 3), dtype=np.float32)
         p[:, :2] = q[:, :2]
-        p[:, 2] = 0.5 * (self.grid.z_min_m + self.grid.z_max_m)  # any z inside the band
+        p[:, 2] = z_mid
         return self._lookup(p)[0]
+
+    def _compiles(self, q: np.ndarray) -> bool:
+        """Whether the compiled look-ups take these coordinates: native float32 or float64 (the
+        numpy code handles every other dtype) on a native float32 surface."""
+        return (q.dtype == np.float32 or q.dtype == np.float64) and self.height.dtype == np.float32
 
     def is_ground(self, points, *, tolerance_m: float = DEFAULT_TOLERANCE_M) -> np.ndarray:
         """Which points are ground: ``z <= surface(cell) + tolerance_m``.
@@ -273,8 +307,33 @@ class GroundSurface:
         -------
         ndarray of shape (N,), bool
             False for points outside the region or z band, in invalid cells, or with NaN coords.
+
+        Notes
+        -----
+        With numba (float32 or float64 points), one compiled loop gives the numpy code's labels
+        bit for bit: 0.84-0.89 ms against 5.1-5.4 ms on a (120k, 4) float32 KITTI sweep at 0.2 m
+        (medians of two runs, one core, interleaved in one process).
         """
-        p = _xyz(points, "is_ground")
+        p = np.asarray(points)
+        _check_xyz(p, "is_ground")
+        return self._is_ground(p, tolerance_m)
+
+    def _is_ground(
+        self, p: np.ndarray, tolerance_m: float, *, compiled: bool | None = None
+    ) -> np.ndarray:
+        """:meth:`is_ground` of checked points; ``compiled`` as in :meth:`_height_at`."""
+        if (numba_enabled() if compiled is None else compiled) and self._compiles(p):
+            from gadet.geometry import _ground_kernels as _kernels  # imports numba
+
+            z0, inv_q = height_codes_scale(self.grid)
+            out = np.empty(len(p), dtype=bool)
+            _kernels.ground_labels(
+                p, np.float32(self.grid.x_min_m), np.float32(self.grid.y_min_m),
+                np.float32(1.0 / self.grid.cell_size_m), z0, inv_q, *self.grid.shape, _N_CODES,
+                self.height, np.float32(tolerance_m), out,
+            )
+            return out
+        p = _xyz(p, "is_ground")
         h, _ = self._lookup(p)
         return p[:, 2] <= h + np.float32(tolerance_m)
 
