@@ -181,9 +181,9 @@ def bin_max(p, x0, y0, inv_cell, z0, inv_q, n_x, n_y, n_codes, r, hmap, cell_of)
         1 when some coordinate is not finite (such points are outside), else 0.
     """
     y_p = n_y + 2 * r
-    fnx = np.float32(n_x)
-    fny = np.float32(n_y)
-    fnc = np.float32(n_codes)
+    bx = _bits(np.float32(n_x))
+    by = _bits(np.float32(n_y))
+    bz = _bits(np.float32(n_codes))
     bad = 0
     for k in range(p.shape[0]):
         x = p[k, 0]
@@ -192,8 +192,8 @@ def bin_max(p, x0, y0, inv_cell, z0, inv_q, n_x, n_y, n_codes, r, hmap, cell_of)
         fx = (x - x0) * inv_cell
         fy = (y - y0) * inv_cell
         fz = (z - z0) * inv_q
-        # non-short-circuit &: one well-predicted branch instead of six
-        if not (_in_range(fx, fnx) & _in_range(fy, fny) & _in_range(fz, fnc)):
+        # the numpy path's unsigned compare of the bits; non-short-circuit &: one branch
+        if not ((_bits(fx) < bx) & (_bits(fy) < by) & (_bits(fz) < bz)):
             cell_of[k] = -1
             if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
                 bad = 1
