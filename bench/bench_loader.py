@@ -1,8 +1,13 @@
 #!/usr/bin/env python
 """Loader throughput: decoded + augmented + encoded frames per second per core (issue 5).
 
-Usage: ``.venv/bin/python bench/bench_loader.py [--runs 3] [--frames 18] [--cell-size-m 0.2]
+Usage: ``.venv/bin/python bench/bench_loader.py [--runs 3] [--frames 72] [--cell-size-m 0.2]
 [--no-gt-sampling] [--out PATH]``
+
+Each run is one training epoch of ``--frames`` frames. An epoch starts by filling the shuffle
+buffer (64 samples read and parsed before the first frame comes out), which training spreads
+over ``epoch_length`` = 1000 batches; 72 frames (36 batches) keep that start-up to a few per cent
+of a run, where the 18 frames used before made it about 15 % (16.6 against 19.5 frames/s).
 
 The 9 full 360-degree KITTI object frames of ``../shared/data/kitti_object`` (110k to 127k points,
 their labels in the lidar frame) are written to webdataset shards in a temporary folder (with the
@@ -158,7 +163,7 @@ def end_to_end(dm, n_batches: int) -> tuple[float, int, int]:
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=3)
-    parser.add_argument("--frames", type=int, default=18, help="frames per run")
+    parser.add_argument("--frames", type=int, default=72, help="frames per run (one epoch)")
     parser.add_argument("--batch-size", type=int, default=2)
     parser.add_argument("--cell-size-m", type=float, default=0.2)
     parser.add_argument("--no-gt-sampling", action="store_true",

@@ -368,7 +368,7 @@ def test_compiled_feature_transform_is_scipys():
     for invalid in _masks(rng):
         ii, jj = ndimage.distance_transform_edt(invalid, return_distances=False,
                                                 return_indices=True)
-        got0, got1 = np.empty(invalid.shape, np.int64), np.empty(invalid.shape, np.int64)
+        got0, got1 = np.empty(invalid.shape, np.int32), np.empty(invalid.shape, np.int32)
         _kernels.feature_transform(invalid, got0, got1)
         np.testing.assert_array_equal(got0, ii)
         np.testing.assert_array_equal(got1, jj)

@@ -33,43 +33,49 @@ def _column_pass(invalid, ft0):
     tie: ``ft0[i, j]`` is that row (-1 where the column has no valid cell). Row-major sweeps.
     """
     n0, n1 = invalid.shape
-    last = np.full(n1, -1, np.int64)
+    last = np.full(n1, -1, np.int32)
     for i in range(n0):
         row = invalid[i]
         out = ft0[i]
+        here = np.int32(i)
         for j in range(n1):  # branch-free selects, so that LLVM vectorises the sweep
-            last[j] = last[j] if row[j] else i
+            last[j] = last[j] if row[j] else here
             out[j] = last[j]
     last[:] = -1
     for i in range(n0 - 1, -1, -1):
         row = invalid[i]
         out = ft0[i]
+        here = np.int32(i)
         for j in range(n1):
-            last[j] = last[j] if row[j] else i
+            last[j] = last[j] if row[j] else here
             before = out[j]
             after = last[j]
-            take_after = (before < 0) | ((after >= 0) & (i - before > after - i))
+            take_after = (before < 0) | ((after >= 0) & (here - before > after - here))
             out[j] = after if take_after else before
 
 
 @_njit
 def _row_pass(rows, i, g, out0, out1):
     """SciPy's ``_VoronoiFT`` along axis 1 on row ``i``: ``rows[j]`` is the column pass's row of
-    column j's feature (its column is j), -1 for none; the result goes to ``out0, out1``."""
+    column j's feature (its column is j), -1 for none; the result goes to ``out0, out1``.
+
+    The indices are stored as int32 (half the memory traffic of int64); the envelope test's
+    products (up to about n^3) are formed in int64, as SciPy forms them in float64 exactly.
+    """
     n = rows.shape[0]
     m = -1
     for j in range(n):
         if rows[j] >= 0:
-            t = rows[j] - i
+            t = np.int64(rows[j] - i)
             w_r = t * t
             while m >= 1:
-                i1 = g[m]
-                i2 = g[m - 1]
+                i1 = np.int64(g[m])
+                i2 = np.int64(g[m - 1])
                 a = i1 - i2
                 b = j - i1
                 c = a + b
-                tu = rows[i2] - i
-                tv = rows[i1] - i
+                tu = np.int64(rows[i2] - i)
+                tv = np.int64(rows[i1] - i)
                 if c * tv * tv - b * tu * tu - a * w_r - a * b * c <= 0:
                     break
                 m -= 1
@@ -82,21 +88,22 @@ def _row_pass(rows, i, g, out0, out1):
         return
     top = m
     m = 0
+    k = g[0]
+    t0 = np.int64(rows[k] - i)
     for j in range(n):
-        k = g[m]
-        t0 = rows[k] - i
-        t1 = k - j
+        t1 = np.int64(k - j)
         delta1 = t0 * t0 + t1 * t1
         while m < top:
-            k = g[m + 1]
-            t0 = rows[k] - i
-            t1 = k - j
-            delta2 = t0 * t0 + t1 * t1
+            k_next = g[m + 1]
+            s0 = np.int64(rows[k_next] - i)
+            s1 = np.int64(k_next - j)
+            delta2 = s0 * s0 + s1 * s1
             if delta1 <= delta2:
                 break
             delta1 = delta2
             m += 1
-        k = g[m]
+            k = k_next
+            t0 = s0
         out0[j] = rows[k]
         out1[j] = k
 
@@ -109,13 +116,13 @@ def feature_transform(invalid, ft0, ft1):
     ----------
     invalid : ndarray of shape (n0, n1), bool
         True where a cell needs a feature (SciPy's non-zero input); at least one is False.
-    ft0, ft1 : ndarray of shape (n0, n1), int64
+    ft0, ft1 : ndarray of shape (n0, n1), int32
         Output: the row and column of each cell's nearest valid cell.
     """
     n0, n1 = invalid.shape
     _column_pass(invalid, ft0)
-    g = np.empty(n1, np.int64)
-    rows = np.empty(n1, np.int64)
+    g = np.empty(n1, np.int32)
+    rows = np.empty(n1, np.int32)
     for i in range(n0):
         rows[:] = ft0[i]
         _row_pass(rows, i, g, ft0[i], ft1[i])

@@ -450,8 +450,8 @@ def _nearest_valid(invalid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     if numba_enabled():
         from gadet.models.data import _kernels  # imports numba
 
-        ii = np.empty(invalid.shape, np.int64)
-        jj = np.empty(invalid.shape, np.int64)
+        ii = np.empty(invalid.shape, np.int32)
+        jj = np.empty(invalid.shape, np.int32)
         _kernels.feature_transform(invalid, ii, jj)
         return ii, jj
     ii, jj = ndimage.distance_transform_edt(invalid, return_distances=False, return_indices=True)
