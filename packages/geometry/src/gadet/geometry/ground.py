@@ -15,9 +15,10 @@ Algorithm (``../shared/DESIGN.md``, "The ground surface"):
 Speed. The whole estimate is one binning pass and one separable filter. On the 9 KITTI frames
 (120k points, 360 degrees, bench/bench_ground.py) on one core of this project's CI machine, the
 numpy code below takes about 8.6 ms and, where numba is installed (the optional ``fast`` extra),
-the fused kernels of :mod:`gadet.geometry._ground_kernels` take about 3 ms (0.62 of the 5 ms of
-their previous version, timed interleaved in one process: binning 1.8 -> 1.0 ms, filter and
-decoding 2.2 -> 1.2 ms, labels 0.5 -> 0.4 ms) and give the same surface and labels bit for bit;
+the fused kernels of :mod:`gadet.geometry._ground_kernels` take about 2.1-2.3 ms (medians on a
+quiet machine, with binning 0.7 ms, filter and decoding 0.85-0.9 ms, labels 0.3 ms; from 5 ms
+two revisions before, timed interleaved in one process: binning 1.8 -> 1.0 -> 0.7 ms, filter and
+decoding 2.2 -> 0.9 ms, labels 0.5 -> 0.3 ms) and give the same surface and labels bit for bit;
 a naive ``np.maximum.at`` + ``scipy.ndimage.minimum_filter`` version takes about 25 ms on the
 same machine. The point look-ups (:meth:`GroundSurface.is_ground`, :meth:`GroundSurface.height_at`)
 have compiled twins too, about 6x faster than their numpy code and bit-equal. Three choices make
@@ -556,9 +557,11 @@ def _fill_pits_numpy(h: np.ndarray, g: np.ndarray, d: np.ndarray, e: np.ndarray)
 def _estimate_compiled(p, grid, r, tolerance_m, fill_pits):
     """:func:`_estimate` with the numba kernels of :mod:`gadet.geometry._ground_kernels`.
 
-    The same surface and labels bit for bit (tests/geometry/test_jit.py), about 2.8x faster on
-    a KITTI sweep (about 3 ms against 8.6 ms, one core): the binning is one branch-light loop,
-    and the filter and the decoding one pass over the rows that skips those without points.
+    The same surface and labels bit for bit (tests/geometry/test_jit.py): on a KITTI sweep
+    about 2.1-2.3 ms called back to back, and 0.40 of the numpy code's time when the two are
+    interleaved (about 5.3 against 13 ms on a loaded machine: the numpy code's temporaries evict
+    the kernels' buffers). The binning is one branch-light loop, and the filter and the decoding
+    one pass over the rows that skips those without points.
     """
     from gadet.geometry import _ground_kernels as _kernels  # imports numba
 
