@@ -199,23 +199,24 @@ def _compiled_bev():
 
     import numba
 
-    from gadet.geometry._ground_kernels import _in_range
+    from gadet.geometry._ground_kernels import _bits
 
     @numba.njit(cache=True, nogil=True)
     def kernel(p, x_min, y_min, inv, z0, inv_q, n_x, n_y, n_codes, height, slice_min,
                thickness, n_slices, density, out, counts, in_slices):
         n_cells = n_x * n_y
-        bx = np.float32(n_x)
-        by = np.float32(n_y)
-        bz = np.float32(n_codes)
+        bx = _bits(np.float32(n_x))
+        by = _bits(np.float32(n_y))
+        bz = _bits(np.float32(n_codes))
         top = np.float32(n_slices)
         in_slices[:] = 0
         for k in range(p.shape[0]):
             fx = (p[k, 0] - x_min) * inv
             fy = (p[k, 1] - y_min) * inv
             fz = (p[k, 2] - z0) * inv_q
-            # one branch for the three axes (non-short-circuit &), as the surface's binning
-            if not (_in_range(fx, bx) & _in_range(fy, by) & _in_range(fz, bz)):
+            # 0 <= f < n as the unsigned compare of the float bits (-0.0 and NaN outside), one
+            # branch for the three axes (non-short-circuit &), as the surface's binning
+            if not ((_bits(fx) < bx) & (_bits(fy) < by) & (_bits(fz) < bz)):
                 continue
             # unsigned: numba's wrap-around of negative indices costs a few % of the loop
             lin = np.uint64(np.int64(fx) * n_y + np.int64(fy))
