@@ -232,7 +232,8 @@ def main(argv: list[str] | None = None) -> dict:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=2) + "\n")
 
-    print(f"loader @ {args.cell_size_m} m, grid {dm.grid.shape}, GT sampling {db is not None}")
+    gt_on = dm._gt_database is not None
+    print(f"loader @ {args.cell_size_m} m, grid {dm.grid.shape}, GT sampling {gt_on}")
     print(f"  end to end: {np.median(fps):.1f} frames/s/core (min {np.min(fps):.1f}, "
           f"max {np.max(fps):.1f}; target {TARGET_FPS_PER_CORE:.0f})")
     print(f"  {'stage':<20}{'ms/frame':>10}{'share':>8}")

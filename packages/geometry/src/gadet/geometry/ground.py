@@ -15,7 +15,8 @@ Algorithm (``../shared/DESIGN.md``, "The ground surface"):
 Speed. The whole estimate is one binning pass and one separable filter. On the 9 KITTI frames
 (120k points, 360 degrees, bench/bench_ground.py) on one core of this project's CI machine, the
 numpy code below takes about 8.6 ms and, where numba is installed (the optional ``fast`` extra),
-the fused kernels of :mod:`gadet.geometry._ground_kernels` take about 2.1-2.3 ms (medians on a
+the fused kernels of :mod:`gadet.geometry._ground_kernels` take about 2.1-2.3 ms called back to
+back and 3.1 ms interleaved with other work, as bench/bench_ground.py calls them (medians on a
 quiet machine, with binning 0.7 ms, filter and decoding 0.85-0.9 ms, labels 0.3 ms; from 5 ms
 two revisions before, timed interleaved in one process: binning 1.8 -> 1.0 -> 0.7 ms, filter and
 decoding 2.2 -> 0.9 ms, labels 0.5 -> 0.3 ms) and give the same surface and labels bit for bit;
