@@ -272,6 +272,8 @@ class GroundSurface:
         z_mid = np.float32(0.5 * (self.grid.z_min_m + self.grid.z_max_m))  # any z inside the band
         if (numba_enabled() if compiled is None else compiled) and self._compiles(q):
             z0, inv_q = height_codes_scale(self.grid)
+            # the kernel tests x and y only: it is exact when the band's middle, the z that the
+            # numpy code gives every position, passes the band test (any non-degenerate band)
             if np.array((z_mid - z0) * inv_q).view(np.uint32) < _float_bits(_N_CODES):
                 from gadet.geometry import _ground_kernels as _kernels  # imports numba
 
