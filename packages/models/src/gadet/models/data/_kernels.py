@@ -12,6 +12,9 @@ is written as two row-major sweeps (on one line every cell is a feature of the l
 SciPy's walk reduces to "the nearer of the valid cells before and after, the one before on a
 tie").
 
+:func:`crop_rows` and :func:`gather_rows` are the encoder's crop to the grid in two passes (the
+mask, then the kept rows), with NumPy's float32 comparisons.
+
 This module imports numba; the encoder imports it only when
 :func:`gadet.geometry._jit.numba_enabled`.
 """
@@ -135,7 +138,6 @@ def fill_from_features(height, ft0, ft1, out):
     for i in range(n0):
         for j in range(n1):
             out[i, j] = height[ft0[i, j], ft1[i, j]]
-
 
 
 @_njit
