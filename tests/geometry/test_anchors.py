@@ -155,7 +155,8 @@ def test_given_counts_and_heights_change_nothing():
 
 
 def test_compiled_pruning_is_the_numpy_one(monkeypatch):
-    """The numba table + gathers keep exactly the anchors the numpy code keeps."""
+    """The numba table + gathers keep exactly the anchors the numpy code keeps, and the boxes
+    written with their z in one pass are the numpy code's (NaN heights take the fallback)."""
     pytest.importorskip("numba")
     from gadet.geometry import _jit
 
@@ -168,10 +169,15 @@ def test_compiled_pruning_is_the_numpy_one(monkeypatch):
         monkeypatch.setenv("GADET_NUMBA", flag)
         _jit.numba_enabled.cache_clear()
         try:
-            out[flag] = [generate_anchors(pts, GRID, surface, SIZES, min_points=m).keep
-                         for m in (1, 3, 8)]
+            out[flag] = [generate_anchors(pts, GRID, ground, SIZES, min_points=m)
+                         for m in (1, 3, 8) for ground in (surface, surface.fill(np.inf))]
         finally:
             _jit.numba_enabled.cache_clear()
     for a, b in zip(out["0"], out["1"], strict=True):
-        np.testing.assert_array_equal(a, b)
-    assert 0 < out["1"][2].sum() < out["1"][0].sum() < len(out["1"][0])
+        np.testing.assert_array_equal(a.keep, b.keep)
+        np.testing.assert_array_equal(a.boxes, b.boxes)
+        np.testing.assert_array_equal(a.class_index, b.class_index)
+        assert b.boxes.dtype == np.float32 and b.boxes.flags.c_contiguous
+    keeps = [a.keep for a in out["1"][::2]]
+    assert 0 < keeps[2].sum() < keeps[0].sum() < len(keeps[0])
+    assert np.isnan(surface.height).any()  # the fallback z is exercised

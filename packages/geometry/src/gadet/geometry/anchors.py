@@ -14,7 +14,8 @@ is one binning of the points (or none, when the caller passes the BEV's per-cell
 int32 summed-area table, four flat gathers, and one z look-up per lattice point shared by all
 classes and yaws. The result is bit for bit that of the direct computation (tests). Where numba
 is installed (:func:`gadet.geometry._jit.numba_enabled`) the table and the four gathers are one
-compiled kernel (:func:`_compiled_keep`, integer sums: the same counts).
+compiled kernel (:func:`_compiled_keep`, integer sums: the same counts), and the boxes are
+written with their z in one pass (:func:`_compiled_boxes`).
 
 Shapes: ``A`` anchors = classes x lattice x (along x) x lattice (along y) x yaws, in that order.
 """
@@ -313,12 +314,16 @@ def generate_anchors(
         raise ValueError(
             f"ground.height_grid(grid) must have shape {grid.shape}, got {heights.shape}"
         )
-    boxes = plan.boxes.copy()
     # one z per lattice point, shared by every class and yaw: (Lx * Ly,) -> (C, Lx, Ly, Yaws)
     z = heights.reshape(-1).take(plan.lattice_cell)
     z = np.where(np.isnan(z), np.float32(fallback_ground_z_m), z)
     c, lx, ly, n_yaw = plan.shape
-    boxes.reshape(c, lx, ly, n_yaw, 7)[..., 2] = z.reshape(1, lx, ly, 1) + plan.half_height
+    if numba_enabled():
+        boxes = np.empty_like(plan.boxes)
+        _compiled_boxes()(plan.boxes, z, plan.half_height.reshape(-1), n_yaw, boxes)
+    else:
+        boxes = plan.boxes.copy()
+        boxes.reshape(c, lx, ly, n_yaw, 7)[..., 2] = z.reshape(1, lx, ly, 1) + plan.half_height
     class_index = plan.class_index.copy()
     if min_points == 0:
         keep = np.ones(len(boxes), dtype=bool)
@@ -345,6 +350,32 @@ def generate_anchors(
             counts += table.take(f00)
             keep = counts >= min_points
     return AnchorSet(boxes=boxes, class_index=class_index, keep=keep)
+
+
+@functools.cache
+def _compiled_boxes():
+    """The numba kernel of the anchors' boxes: the lattice's boxes copied with
+    ``z = z_lattice + h / 2`` (float32, as the broadcast sum), in one pass instead of a copy and
+    a strided write. Compiled once per machine (numba's cache)."""
+    import numba
+
+    @numba.njit(cache=True, nogil=True)
+    def kernel(lattice_boxes, z, half_height, n_yaw, out):
+        src = lattice_boxes.reshape(-1)
+        dst = out.reshape(-1)
+        for k in range(src.shape[0]):  # a plain copy, vectorised
+            dst[k] = src[k]
+        n_points = z.shape[0]
+        a = 0
+        for ci in range(half_height.shape[0]):
+            hh = half_height[ci]
+            for cell in range(n_points):
+                zc = z[cell] + hh
+                for _ in range(n_yaw):
+                    dst[a * 7 + 2] = zc
+                    a += 1
+
+    return kernel
 
 
 @functools.cache
