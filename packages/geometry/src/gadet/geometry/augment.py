@@ -518,6 +518,42 @@ def _overlaps(cand: np.ndarray, taken: np.ndarray, hx: np.ndarray, hy: np.ndarra
     return bool(unsure.any()) and bool(iou_bev(cand[None], near_boxes[unsure]).max() > 0.0)
 
 
+def _test_try(
+    scene: _Scene, cand: np.ndarray, z0: float, taken: np.ndarray,
+    taken_half: tuple[np.ndarray, np.ndarray], *, max_range_m: float,
+) -> tuple[str | None, float]:
+    """Why one try fails (``"ground"``, ``"overlap"`` or ``"occupied"``, module docstring steps
+    2 to 4), or ``None`` and the bottom height where it fits. ``cand`` (7,) has no z yet."""
+    if not np.isfinite(z0):
+        return "ground", float("nan")
+    if _overlaps(cand, taken, *taken_half):
+        return "overlap", float("nan")
+    bottom = _bottom_height(scene, cand, float(z0), max_range_m=max_range_m)
+    if not np.isfinite(bottom):
+        return "ground", float("nan")
+    box = cand.copy()
+    box[2] = bottom + cand[5] / 2
+    if len(scene.z_inside(box, ground=False, first_only=True)):
+        return "occupied", float("nan")
+    return None, bottom
+
+
+def _place_object(
+    scene: _Scene, cands: np.ndarray, z0: np.ndarray, taken: np.ndarray,
+    taken_half: tuple[np.ndarray, np.ndarray], rejected: dict, *, max_range_m: float,
+) -> tuple[int, float, int]:
+    """The first of one object's tries ``cands`` (T, 7), with footprint heights ``z0`` (T,),
+    that fits (:func:`_test_try`): ``(t, bottom, tries tested)``, ``t = -1`` when none does;
+    ``rejected`` counts the reasons of the others."""
+    for t in range(len(cands)):
+        reason, bottom = _test_try(scene, cands[t].copy(), z0[t], taken, taken_half,
+                                   max_range_m=max_range_m)
+        if reason is None:
+            return t, bottom, t + 1
+        rejected[reason] += 1
+    return -1, float("nan"), len(cands)
+
+
 def _rotate_boxes(box: np.ndarray, angles: np.ndarray) -> np.ndarray:
     """(T, 7): ``box`` (7,) turned about the sensor's z axis by each angle."""
     out = np.repeat(box[None].astype(np.float64), len(angles), axis=0)
@@ -657,33 +693,21 @@ def sample_ground_truth(
                 if placed_cls >= need:
                     break
                 used += 1
-                for t in range(tries_per_object):
-                    n_tries += 1
-                    if not np.isfinite(z0[t]):
-                        rejected["ground"] += 1
-                        continue
-                    cand = cands[t].copy()
-                    if _overlaps(cand, taken, *taken_half):
-                        rejected["overlap"] += 1
-                        continue
-                    bottom = _bottom_height(
-                        scene, cand, float(z0[t]), max_range_m=max_ground_range_m
-                    )
-                    if not np.isfinite(bottom):
-                        rejected["ground"] += 1
-                        continue
-                    cand[2] = bottom + cand[5] / 2
-                    if len(scene.z_inside(cand, ground=False, first_only=True)):
-                        rejected["occupied"] += 1
-                        continue
-                    placed_boxes.append(cand)
-                    placed_index.append(int(i))
-                    rotations.append(float(turn[t]))
-                    heights.append(bottom)
-                    taken = np.vstack([taken, cand[None]])
-                    taken_half = half_extents_bev(taken)
-                    placed_cls += 1
-                    break
+                t, bottom, tested = _place_object(
+                    scene, cands, z0, taken, taken_half, rejected, max_range_m=max_ground_range_m
+                )
+                n_tries += tested
+                if t < 0:
+                    continue
+                cand = cands[t].copy()
+                cand[2] = bottom + cand[5] / 2
+                placed_boxes.append(cand)
+                placed_index.append(int(i))
+                rotations.append(float(turn[t]))
+                heights.append(bottom)
+                taken = np.vstack([taken, cand[None]])
+                taken_half = half_extents_bev(taken)
+                placed_cls += 1
             pos += used
             if used < len(chunk):
                 # the quota filled inside the chunk: draw again only what was used, so that the
