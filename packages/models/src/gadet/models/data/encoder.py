@@ -194,8 +194,8 @@ class FrameEncoder:
         """The points inside the grid: ``(N', 4)`` float32, order kept.
 
         Float32 points are cropped by a compiled two-pass loop where numba is installed (the
-        same comparisons, with the bounds as float32 as NumPy takes them), about 5x faster
-        than the masks and ``np.compress`` below on a KITTI sweep.
+        same comparisons, with the bounds as float32 as NumPy takes them): 1.5 against 2.2 ms
+        for the masks and ``np.compress`` below on a KITTI sweep (interleaved, one core).
         """
         g = self.grid
         if points.dtype == np.float32 and points.ndim == 2 and numba_enabled():
