@@ -13,8 +13,8 @@ is written as two row-major sweeps (on one line every cell is a feature of the l
 SciPy's walk reduces to "the nearer of the valid cells before and after, the one before on a
 tie").
 
-:func:`crop_rows` and :func:`gather_rows` are the encoder's crop to the grid in two passes (the
-mask, then the kept rows), with NumPy's float32 comparisons.
+:func:`crop_mask` is the mask of the encoder's crop to the grid in one pass, with NumPy's
+float32 comparisons.
 
 This module imports numba; the encoder imports it only when
 :func:`gadet.geometry._jit.numba_enabled`.
@@ -160,27 +160,11 @@ def fill_from_features_within(height, ft0, ft1, k2, out):
 
 
 @_njit
-def crop_rows(points, x0, x1, y0, y1, z0, z1, keep):
+def crop_mask(points, x0, x1, y0, y1, z0, z1, keep):
     """``keep[k]`` = row k lies in ``[x0, x1) x [y0, y1) x [z0, z1)`` (float32 compares, False
-    for NaN); returns how many do. ``points`` is (N, >=3) float32."""
-    n = 0
+    for NaN). ``points`` is (N, >=3) float32."""
     for k in range(points.shape[0]):
         x = points[k, 0]
         y = points[k, 1]
         z = points[k, 2]
-        inside = (x >= x0) & (x < x1) & (y >= y0) & (y < y1) & (z >= z0) & (z < z1)
-        keep[k] = inside
-        n += inside
-    return n
-
-
-@_njit
-def gather_rows(points, keep, out):
-    """``out[:] = points[keep]`` row by row, in order."""
-    m = 0
-    width = points.shape[1]
-    for k in range(points.shape[0]):
-        if keep[k]:
-            for c in range(width):
-                out[m, c] = points[k, c]
-            m += 1
+        keep[k] = (x >= x0) & (x < x1) & (y >= y0) & (y < y1) & (z >= z0) & (z < z1)

@@ -193,27 +193,25 @@ class FrameEncoder:
     def crop_points(self, points: np.ndarray) -> np.ndarray:
         """The points inside the grid: ``(N', 4)`` float32, order kept.
 
-        Float32 points are cropped by a compiled two-pass loop where numba is installed (the
-        same comparisons, with the bounds as float32 as NumPy takes them): 1.5 against 2.2 ms
-        for the masks and ``np.compress`` below on a KITTI sweep (interleaved, one core).
+        For float32 points the mask is one compiled pass where numba is installed (the same
+        comparisons, with the bounds as float32 as NumPy takes them): 1.1 against 2.1 ms for
+        the six masks and ``np.compress`` below on a KITTI sweep (interleaved, one core).
         """
         g = self.grid
         if points.dtype == np.float32 and points.ndim == 2 and numba_enabled():
             from gadet.models.data import _kernels  # imports numba
 
             keep = np.empty(len(points), bool)
-            n = _kernels.crop_rows(points, *(np.float32(v) for v in (
+            _kernels.crop_mask(points, *(np.float32(v) for v in (
                 g.x_min_m, g.x_max_m, g.y_min_m, g.y_max_m, g.z_min_m, g.z_max_m)), keep)
-            out = np.empty((n, points.shape[1]), np.float32)
-            _kernels.gather_rows(points, keep, out)
-            return out
-        x, y, z = points[:, 0], points[:, 1], points[:, 2]
-        keep = x >= g.x_min_m
-        keep &= x < g.x_max_m
-        keep &= y >= g.y_min_m
-        keep &= y < g.y_max_m
-        keep &= z >= g.z_min_m
-        keep &= z < g.z_max_m
+        else:
+            x, y, z = points[:, 0], points[:, 1], points[:, 2]
+            keep = x >= g.x_min_m
+            keep &= x < g.x_max_m
+            keep &= y >= g.y_min_m
+            keep &= y < g.y_max_m
+            keep &= z >= g.z_min_m
+            keep &= z < g.z_max_m
         # np.compress copies whole rows, about 8x faster than boolean row indexing
         return np.ascontiguousarray(np.compress(keep, points, axis=0), dtype=np.float32)
 
