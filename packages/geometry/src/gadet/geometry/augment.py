@@ -239,23 +239,28 @@ def _local_ground_many(
     infinite, so this is :func:`_local_ground`'s "all finite and flat enough".
     """
     n_obj, n_try = cands.shape[:2]
-    xs, ys = [], []
-    for boxes in cands:
-        x, y = _footprint_xy(boxes, step_m)
-        xs.append(x.reshape(-1))
-        ys.append(y.reshape(-1))
-    sizes = np.array([len(x) // n_try for x in xs], np.int64)  # samples per footprint
-    n_samples = int(sizes.sum()) * n_try
+    # every object's sample offsets, padded to the longest with copies of its own first one
+    # (a copy changes no footprint's max, min or finiteness)
+    grids = [_footprint_grid(float(b[0, 3]), float(b[0, 4]), float(step_m)) for b in cands]
+    n_s = max(u.shape[1] for u, _ in grids)
+    u = np.empty((n_obj, 1, n_s))
+    v = np.empty((n_obj, 1, n_s))
+    for k, (uk, vk) in enumerate(grids):
+        u[k, 0, : uk.shape[1]], u[k, 0, uk.shape[1] :] = uk[0], uk[0, 0]
+        v[k, 0, : vk.shape[1]], v[k, 0, vk.shape[1] :] = vk[0], vk[0, 0]
+    # (C, T, S): _footprint_xy of every object at once, the same operations element by element
+    c, s = np.cos(cands[:, :, 6:7]), np.sin(cands[:, :, 6:7])
+    x = cands[:, :, 0:1] + c * u - s * v
+    y = cands[:, :, 1:2] + s * u + c * v
+    n_samples = x.size
     xy = np.empty((n_samples + n_obj * n_try, 2))  # all footprint samples, then the centres
-    xy[:n_samples, 0] = np.concatenate(xs)
-    xy[:n_samples, 1] = np.concatenate(ys)
+    xy[:n_samples, 0] = x.reshape(-1)
+    xy[:n_samples, 1] = y.reshape(-1)
     xy[n_samples:] = cands[:, :, :2].reshape(-1, 2)
     h = np.asarray(ground.height_at(xy), np.float64)
-    foot, centre = h[:n_samples], h[n_samples:]
-    starts = np.zeros(n_obj * n_try, np.int64)
-    np.cumsum(np.repeat(sizes, n_try)[:-1], out=starts[1:])
+    foot, centre = h[:n_samples].reshape(n_obj * n_try, n_s), h[n_samples:]
     with np.errstate(invalid="ignore"):
-        spread = np.maximum.reduceat(foot, starts) - np.minimum.reduceat(foot, starts)
+        spread = np.max(foot, axis=1) - np.min(foot, axis=1)
         ok = np.isfinite(centre) & (spread <= max_range_m)
     return np.where(ok, centre, np.nan).reshape(n_obj, n_try)
 
