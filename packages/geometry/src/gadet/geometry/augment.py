@@ -188,10 +188,24 @@ def _footprint_grid(l_m: float, w_m: float, step_m: float) -> tuple[np.ndarray, 
 
 def _footprint_xy(boxes: np.ndarray, step_m: float) -> tuple[np.ndarray, np.ndarray]:
     """(T, S) x and y of :func:`footprint_samples`."""
-    u, v = _footprint_grid(float(boxes[0, 3]), float(boxes[0, 4]), float(step_m))
-    c, s = np.cos(boxes[:, 6:7]), np.sin(boxes[:, 6:7])
-    x = boxes[:, 0:1] + c * u - s * v
-    y = boxes[:, 1:2] + s * u + c * v
+    x, y = _footprints_xy(boxes[None], step_m)
+    return x[0], y[0]
+
+
+def _footprints_xy(cands: np.ndarray, step_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """(C, T, S) x and y of the footprint samples of objects ``cands`` (C, T, 7), each object's
+    tries sharing one size. Objects with fewer samples than the largest (S) repeat their own
+    first one, which changes no footprint's max, min or finiteness."""
+    grids = [_footprint_grid(float(b[0, 3]), float(b[0, 4]), float(step_m)) for b in cands]
+    n_s = max(u.shape[1] for u, _ in grids)
+    u = np.empty((len(cands), 1, n_s))
+    v = np.empty((len(cands), 1, n_s))
+    for k, (uk, vk) in enumerate(grids):
+        u[k, 0, : uk.shape[1]], u[k, 0, uk.shape[1] :] = uk[0], uk[0, 0]
+        v[k, 0, : vk.shape[1]], v[k, 0, vk.shape[1] :] = vk[0], vk[0, 0]
+    c, s = np.cos(cands[:, :, 6:7]), np.sin(cands[:, :, 6:7])
+    x = cands[:, :, 0:1] + c * u - s * v
+    y = cands[:, :, 1:2] + s * u + c * v
     return x, y
 
 
@@ -239,19 +253,8 @@ def _local_ground_many(
     infinite, so this is :func:`_local_ground`'s "all finite and flat enough".
     """
     n_obj, n_try = cands.shape[:2]
-    # every object's sample offsets, padded to the longest with copies of its own first one
-    # (a copy changes no footprint's max, min or finiteness)
-    grids = [_footprint_grid(float(b[0, 3]), float(b[0, 4]), float(step_m)) for b in cands]
-    n_s = max(u.shape[1] for u, _ in grids)
-    u = np.empty((n_obj, 1, n_s))
-    v = np.empty((n_obj, 1, n_s))
-    for k, (uk, vk) in enumerate(grids):
-        u[k, 0, : uk.shape[1]], u[k, 0, uk.shape[1] :] = uk[0], uk[0, 0]
-        v[k, 0, : vk.shape[1]], v[k, 0, vk.shape[1] :] = vk[0], vk[0, 0]
-    # (C, T, S): _footprint_xy of every object at once, the same operations element by element
-    c, s = np.cos(cands[:, :, 6:7]), np.sin(cands[:, :, 6:7])
-    x = cands[:, :, 0:1] + c * u - s * v
-    y = cands[:, :, 1:2] + s * u + c * v
+    x, y = _footprints_xy(cands, step_m)  # (C, T, S)
+    n_s = x.shape[2]
     n_samples = x.size
     xy = np.empty((n_samples + n_obj * n_try, 2))  # all footprint samples, then the centres
     xy[:n_samples, 0] = x.reshape(-1)
@@ -528,7 +531,8 @@ def _test_try(
     taken_half: tuple[np.ndarray, np.ndarray], *, max_range_m: float,
 ) -> tuple[str | None, float]:
     """Why one try fails (``"ground"``, ``"overlap"`` or ``"occupied"``, module docstring steps
-    2 to 4), or ``None`` and the bottom height where it fits. ``cand`` (7,) has no z yet."""
+    2 to 4), or ``None`` and the bottom height where it fits. ``cand`` (7,) has no z yet and is
+    only read."""
     if not np.isfinite(z0):
         return "ground", float("nan")
     if _overlaps(cand, taken, *taken_half):
@@ -551,7 +555,7 @@ def _place_object(
     that fits (:func:`_test_try`): ``(t, bottom, tries tested)``, ``t = -1`` when none does;
     ``rejected`` counts the reasons of the others."""
     for t in range(len(cands)):
-        reason, bottom = _test_try(scene, cands[t].copy(), z0[t], taken, taken_half,
+        reason, bottom = _test_try(scene, cands[t], z0[t], taken, taken_half,
                                    max_range_m=max_range_m)
         if reason is None:
             return t, bottom, t + 1
