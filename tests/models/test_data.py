@@ -374,6 +374,25 @@ def test_compiled_feature_transform_is_scipys():
         np.testing.assert_array_equal(got1, jj)
 
 
+def test_fill_within_reach_is_the_transforms_fill():
+    """The column scan fills the very cells that SciPy's transform cut at k does, ties included
+    (lattices of valid cells tie everywhere), at every reach up to its limit."""
+    pytest.importorskip("numba")
+    from gadet.geometry.ground import GroundSurface
+    from gadet.models.data import _kernels
+
+    rng = np.random.default_rng(4)
+    for invalid in _masks(rng):
+        grid = BevGrid(0.0, invalid.shape[0] * 0.5, 0.0, invalid.shape[1] * 0.5, -3, 3, 0.5)
+        height = rng.normal(-1.7, 0.3, invalid.shape).astype(np.float32)
+        height[invalid] = np.nan
+        for k in (0.5, 1.0, 1.5, 2.0, 3.7, 8.0, float(_kernels.MAX_SCAN_REACH)):
+            out = np.full(invalid.shape, 7.0, np.float32)
+            scratch = np.empty(invalid.shape, np.int32)
+            _kernels.fill_within_reach(height, invalid, int(np.floor(k)), k * k, scratch, out)
+            np.testing.assert_array_equal(out, GroundSurface(grid, height).fill(k).height)
+
+
 @pytest.mark.parametrize("compiled", ["0", "1"])
 def test_fill_nearest_is_the_surface_fill(compiled, monkeypatch):
     """fill_nearest == GroundSurface.fill(np.inf).height, on both paths; all-valid and all-empty

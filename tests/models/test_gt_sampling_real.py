@@ -54,7 +54,7 @@ def test_fill_within_is_the_surface_fill(compiled, monkeypatch):
     try:
         pts = np.fromfile(KITTI_OBJECT / "training/velodyne/000003.bin", np.float32).reshape(-1, 4)
         s = estimate_ground_surface(pts, BevGrid(cell_size_m=0.2))
-        for k in (0, 1, 2.5, 3, 5, 12):
+        for k in (0, 1, 2.5, 3, 5, 12, 32, 32.5, 40):  # the scan up to 32, the transform above
             np.testing.assert_array_equal(fill_within(s.height, k), s.fill(k).height)
     finally:
         monkeypatch.delenv("GADET_NUMBA")

@@ -13,6 +13,9 @@ is written as two row-major sweeps (on one line every cell is a feature of the l
 SciPy's walk reduces to "the nearer of the valid cells before and after, the one before on a
 tie").
 
+:func:`fill_within_reach` is the fill within a few cells (GT sampling's ring-gap bridge) as a
+scan of the nearby columns instead of the transform's row pass, the same cells.
+
 :func:`crop_mask` is the mask of the encoder's crop to the grid in one pass, with NumPy's
 float32 comparisons.
 
@@ -133,6 +136,79 @@ def feature_transform(invalid, ft0, ft1):
     for i in range(n0):
         rows[:] = ft0[i]
         _row_pass(rows, i, g, a, ft0[i], ft1[i])
+
+
+#: The largest reach (cells) for which :func:`fill_within_reach` beats the feature transform: its
+#: cost grows by about 0.055 ms per cell of reach on a 500 x 300 KITTI surface, from 1.5 ms at
+#: 2 cells (5 cells, GT sampling's 1.0 m at 0.2 m: 1.8 ms) to the transform's 3.9 ms at about 40.
+MAX_SCAN_REACH = 32
+
+
+@_njit
+def fill_within_reach(height, invalid, reach, k2, ft0, out):
+    """``fill_within``'s array (:func:`feature_transform`, then ``height`` of each cell's nearest
+    valid cell where it lies within ``sqrt(k2)`` cells, else NaN) for ``k2 < (reach + 1)^2``,
+    without the row pass's lower envelope.
+
+    After the column pass (``ft0``: the nearest valid row in each column, the one before on a
+    tie), the nearest valid cell of ``(i, x)`` within the reach is the best of the columns
+    ``x - reach .. x + reach``: a column ``r`` away holds nothing nearer than ``r``, so no column
+    farther than ``reach`` can be within ``sqrt(k2)``. SciPy's walk keeps the first (leftmost)
+    of equally near sites, so the winner is the least ``(squared distance, column)``; both are
+    packed into one int64 key, ``d^2 << shift | column``, and the row is a running minimum over
+    ``2 * reach`` shifted views, which LLVM vectorises. Exact integers, so the same cells as the
+    transform, ties included (tests/models/test_gt_sampling_real.py).
+
+    Parameters
+    ----------
+    height : ndarray of shape (n0, n1), float32
+        NaN where invalid; at least one cell valid.
+    invalid : ndarray of shape (n0, n1), bool
+        ``isnan(height)``.
+    reach : int
+        ``floor(k)`` for a fill within ``k`` cells, ``0 <= reach <= MAX_SCAN_REACH``.
+    k2 : float
+        ``k ** 2`` (float64, compared as in ``fill_within``).
+    ft0 : ndarray of shape (n0, n1), int32
+        Scratch: the column pass.
+    out : ndarray of shape (n0, n1), float32
+        Output.
+    """
+    n0, n1 = height.shape
+    _column_pass(invalid, ft0)
+    width = n1 + 2 * reach  # the row's columns with ``reach`` sentinels on each side
+    shift = np.int64(1)
+    while (np.int64(1) << shift) < width:
+        shift += 1
+    none = np.int64(1) << 40  # "no valid cell in this column": farther than any reach
+    low = (np.int64(1) << shift) - 1
+    keys = np.empty(width, np.int64)
+    for j in range(width):
+        keys[j] = (none << shift) + j
+    own = keys[reach : reach + n1]
+    best = np.empty(n1, np.int64)
+    nan = np.float32(np.nan)
+    for i in range(n0):
+        rows = ft0[i]
+        for j in range(n1):
+            r = rows[j]
+            d = np.int64(r - i)
+            own[j] = ((none if r < 0 else d * d) << shift) + j + reach
+        best[:] = own
+        for r in range(1, reach + 1):
+            step = np.int64(r * r) << shift
+            left = keys[reach - r : reach - r + n1]
+            right = keys[reach + r : reach + r + n1]
+            for x in range(n1):
+                best[x] = min(best[x], min(left[x], right[x]) + step)
+        row_out = out[i]
+        for x in range(n1):
+            d2 = best[x] >> shift
+            if np.float64(d2) <= k2:
+                j = (best[x] & low) - reach
+                row_out[x] = height[rows[j], j]
+            else:
+                row_out[x] = nan
 
 
 @_njit
