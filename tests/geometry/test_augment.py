@@ -515,6 +515,40 @@ def test_compiled_flip_rotate_scale_is_the_numpy_one(monkeypatch):
         np.testing.assert_array_equal(a, b)
 
 
+@pytest.mark.parametrize("flag", ["0", "1"])
+def test_flip_rotate_scale_with_a_region_is_the_crop_of_its_result(flag, monkeypatch):
+    """region= gives the rows of the full result that the region contains, in order, on both
+    paths; points pushed exactly onto a bound by the scale stay on the half-open side."""
+    if flag == "1":
+        pytest.importorskip("numba")
+    from gadet.geometry import _jit
+    from gadet.geometry.augment import flip_rotate_scale
+
+    region = BevGrid(x_min_m=-20, x_max_m=20, y_min_m=-10, y_max_m=10, z_min_m=-2, z_max_m=1)
+    pts = np.random.default_rng(2).normal(0, 15, (20000, 4)).astype(np.float32)
+    pts[:4, :3] = [[np.nan, 0, 0], [0, 0, -2], [0, 0, 1], [0, 0, np.inf]]
+    boxes = np.array([[30.0, 0, 0, 4, 2, 1.5, 0]], np.float32)  # outside: boxes are kept
+    monkeypatch.setenv("GADET_NUMBA", flag)
+    _jit.numba_enabled.cache_clear()
+    try:
+        for seed in range(6):
+            kw = dict(rng=np.random.default_rng(seed), flip_p=0.5, max_angle_rad=np.pi,
+                      min_factor=0.9, max_factor=1.1)
+            full, b_full, drawn = flip_rotate_scale(pts, boxes, **kw)
+            kw["rng"] = np.random.default_rng(seed)
+            got, b_got, drawn_too = flip_rotate_scale(pts, boxes, region=region, **kw)
+            np.testing.assert_array_equal(got, full[region.contains(full)])
+            np.testing.assert_array_equal(b_got, b_full)
+            assert drawn_too == drawn and 0 < len(got) < len(full)
+        # unscaled, unturned: z = -2 is in the band [-2, 1), z = 1 and NaN are not
+        kw = dict(rng=np.random.default_rng(0), flip_p=0.0, max_angle_rad=0.0, min_factor=1.0,
+                  max_factor=1.0)
+        got, _, _ = flip_rotate_scale(pts[:4], boxes, region=region, **kw)
+        np.testing.assert_array_equal(got, pts[1:2])
+    finally:
+        _jit.numba_enabled.cache_clear()
+
+
 def test_copy_false_returns_the_input_only_when_nothing_is_pasted():
     points, boxes, names = sloped_scene()
     ground = estimate_ground_surface(points, BevGrid(x_min_m=-30, x_max_m=30, cell_size_m=0.2))

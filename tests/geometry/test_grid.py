@@ -24,3 +24,17 @@ def test_bad_grid_is_refused():
         BevGrid(cell_size_m=0)
     with pytest.raises(ValueError, match="x range"):
         BevGrid(x_min_m=1, x_max_m=0)
+
+
+def test_contains_is_half_open_and_drops_nan():
+    g = BevGrid(x_min_m=0, x_max_m=10, y_min_m=-5, y_max_m=5, z_min_m=-3, z_max_m=3)
+    pts = np.array([
+        [0.0, -5.0, -3.0],  # every lower bound: inside
+        [10.0, 0.0, 0.0],  # x at its upper bound: outside
+        [5.0, 5.0, 0.0],  # y at its upper bound: outside
+        [5.0, 0.0, 3.0],  # z at its upper bound: outside
+        [9.99, 4.99, 2.99],
+        [np.nan, 0.0, 0.0],
+        [5.0, 0.0, -3.01],
+    ], np.float32)
+    np.testing.assert_array_equal(g.contains(pts), [1, 0, 0, 0, 1, 0, 0])

@@ -95,3 +95,25 @@ def test_unbridged_ring_gaps_paste_nothing_bridged_ones_paste_free_objects(kitti
             near = np.hypot(ground[:, 0] - box[0], ground[:, 1] - box[1]) < 1.0
             assert near.sum() >= 3
             assert abs(box[2] - box[5] / 2 - np.median(ground[near, 2])) <= 0.1
+
+
+def test_cropped_augmentation_encodes_as_the_encoders_crop(kitti):
+    """augment_frame(crop=True) + encode(cropped=True), as the stream calls them, gives the
+    encoding of augment_frame + encode on two real sweeps with GT sampling, flip, rotation and
+    scale: the fused crop is the encoder's."""
+    frames, db = kitti
+    encoder = _encoder(0.2)
+    settings = AugmentSettings(gt_samples=QUOTAS, flip_p=0.5)
+    for k, f in enumerate(frames[:2]):
+        runs, sizes = [], []
+        for crop in (False, True):
+            p, b, n, _ = augment_frame(f.points, f.boxes, f.names, settings=settings,
+                                       encoder=encoder, gt_database=db,
+                                       rng=np.random.default_rng(k), crop=crop)
+            runs.append(encoder.encode(p, b, n, cropped=crop))
+            sizes.append(len(p))
+        full, fused = runs
+        assert sizes[1] == len(fused.points) < sizes[0]  # the crop dropped points
+        for name in ("points", "bev", "ground_height", "anchors", "anchor_valid", "gt_boxes",
+                     "gt_classes"):
+            np.testing.assert_array_equal(getattr(fused, name), getattr(full, name))

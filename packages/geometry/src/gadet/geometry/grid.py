@@ -53,6 +53,29 @@ class BevGrid:
         n_y = int(round((self.y_max_m - self.y_min_m) / self.cell_size_m))
         return n_x, n_y
 
+    def contains(self, points: np.ndarray) -> np.ndarray:
+        """Which points lie in the region: ``x_min_m <= x < x_max_m``, the same along y, and
+        ``z_min_m <= z < z_max_m``.
+
+        Parameters
+        ----------
+        points : ndarray of shape (N, >=3)
+
+        Returns
+        -------
+        ndarray of shape (N,), bool
+            False for NaN coordinates. The bounds are compared in the points' dtype, as NumPy
+            compares an array with a Python float (float32 points against float32 bounds).
+        """
+        x, y, z = points[:, 0], points[:, 1], points[:, 2]
+        keep = x >= self.x_min_m
+        keep &= x < self.x_max_m
+        keep &= y >= self.y_min_m
+        keep &= y < self.y_max_m
+        keep &= z >= self.z_min_m
+        keep &= z < self.z_max_m
+        return keep
+
     def cell_index(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Map positions to cells.
 

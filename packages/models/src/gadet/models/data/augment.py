@@ -106,6 +106,7 @@ def augment_frame(
     encoder,
     gt_database,
     rng: np.random.Generator,
+    crop: bool = False,
 ) -> tuple[np.ndarray, np.ndarray, tuple[str, ...], AugmentParams]:
     """Augment one frame; the inputs are not changed.
 
@@ -121,6 +122,11 @@ def augment_frame(
         Source of pasted objects (``gadet.datasets.shards.read_gt_database``); ``None`` skips GT
         sampling.
     rng : numpy.random.Generator
+    crop : bool
+        Also crop the points to the encoder's grid, in the global transforms' pass: the result
+        is then ``encoder.crop_points`` of the augmented points (the same rows), ready for
+        ``encoder.encode(..., cropped=True)``, without a second pass over the frame. The boxes
+        are not cropped (``FrameEncoder.filter_gt`` does that).
 
     Returns
     -------
@@ -147,6 +153,7 @@ def augment_frame(
     points, boxes, drawn = aug.flip_rotate_scale(
         points, boxes, rng=rng, flip_p=settings.flip_p, max_angle_rad=settings.rotation_max_rad,
         min_factor=settings.scale_range[0], max_factor=settings.scale_range[1],
+        region=encoder.grid if crop else None,
     )
     return (
         np.asarray(points, dtype=np.float32), np.asarray(boxes, dtype=np.float32), names,

@@ -205,13 +205,7 @@ class FrameEncoder:
             _kernels.crop_mask(points, *(np.float32(v) for v in (
                 g.x_min_m, g.x_max_m, g.y_min_m, g.y_max_m, g.z_min_m, g.z_max_m)), keep)
         else:
-            x, y, z = points[:, 0], points[:, 1], points[:, 2]
-            keep = x >= g.x_min_m
-            keep &= x < g.x_max_m
-            keep &= y >= g.y_min_m
-            keep &= y < g.y_max_m
-            keep &= z >= g.z_min_m
-            keep &= z < g.z_max_m
+            keep = g.contains(points)
         # np.compress copies whole rows, about 8x faster than boolean row indexing
         return np.ascontiguousarray(np.compress(keep, points, axis=0), dtype=np.float32)
 
@@ -279,6 +273,7 @@ class FrameEncoder:
         frame_id: str = "",
         rng: np.random.Generator | None = None,
         ground=None,
+        cropped: bool = False,
     ) -> EncodedFrame:
         """Encode one frame.
 
@@ -296,6 +291,9 @@ class FrameEncoder:
             For the RANSAC plane.
         ground : GroundModel, optional
             A ground model already computed for these points (skips the estimate).
+        cropped : bool
+            The points are :meth:`crop_points` already, float32 and C-contiguous (e.g.
+            ``augment_frame(..., crop=True)``): they are used as they are, not cropped again.
 
         Returns
         -------
@@ -315,7 +313,8 @@ class FrameEncoder:
             raise ValueError(
                 f"FrameEncoder.encode {frame_id}: {len(boxes)} boxes but {len(names)} names"
             )
-        pts = self.crop_points(points)
+        fit = cropped and points.dtype == np.float32 and points.flags.c_contiguous
+        pts = points if fit else self.crop_points(points)
         gt_boxes, gt_classes = self.filter_gt(boxes, names)
         own = ground is None
         model = self.ground_model(pts, rng=rng) if own else ground

@@ -251,15 +251,18 @@ class ShardStream(IterableDataset):
         """Decoded frame -> (augmented) -> :class:`EncodedFrame`."""
         name = frame_name(frame)
         points, boxes, names = frame.points, frame.boxes, frame.names
+        cropped = False
         if rng is None:
             # Evaluation: a per-frame rng, so the result does not depend on the worker split.
             rng = np.random.default_rng([self.settings.seed, zlib.crc32(name.encode())])
         elif self.augment is not None:
+            # cropped in the global transforms' pass: the same points as the encoder's crop
             points, boxes, names, _ = augment_frame(
                 points, boxes, names, settings=self.augment, encoder=self.encoder,
-                gt_database=self.gt_database, rng=rng,
+                gt_database=self.gt_database, rng=rng, crop=True,
             )
-        return self.encoder.encode(points, boxes, names, frame_id=name, rng=rng)
+            cropped = True
+        return self.encoder.encode(points, boxes, names, frame_id=name, rng=rng, cropped=cropped)
 
     def pipeline(self, worker: int, n_workers: int) -> wds.DataPipeline:
         """The pipeline of one DataLoader worker for the current epoch."""
