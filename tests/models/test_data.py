@@ -299,6 +299,7 @@ def test_module_val_reads_every_frame_once_in_order(tmp_path):
     # Frame k has 200 + 10 k ground points and 60 car points, all inside the grid.
     assert b.points.shape == (2, 270, 4)
     assert b.points_valid.sum(dim=1).tolist() == [260, 270]
+    assert (b.points[0, 260:] == 0).all() and (b.points[0, :260, 3] >= 0).all()  # zero padding
 
 
 def test_module_train_epoch_length_and_seed(tmp_path):

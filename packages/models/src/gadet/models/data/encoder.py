@@ -553,12 +553,13 @@ def collate(frames: Sequence[EncodedFrame]) -> Batch:
     n = max(len(f.points) for f in frames)
     gt_boxes = np.zeros((b, m, 7), np.float32)
     gt_classes = np.full((b, m), IGNORED_CLASS, np.int64)
-    points = np.zeros((b, n, 4), np.float32)
+    points = np.empty((b, n, 4), np.float32)  # each row written once: the frame, then zeros
     points_valid = np.zeros((b, n), bool)
     for k, f in enumerate(frames):
         gt_boxes[k, : len(f.gt_boxes)] = f.gt_boxes
         gt_classes[k, : len(f.gt_classes)] = f.gt_classes
         points[k, : len(f.points)] = f.points
+        points[k, len(f.points) :] = 0.0
         points_valid[k, : len(f.points)] = True
     return Batch(
         bev=torch.from_numpy(np.stack([f.bev for f in frames])),
