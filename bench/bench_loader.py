@@ -80,8 +80,10 @@ def stage_split(
 ) -> tuple[dict[str, list[float]], list[int]]:
     """Seconds per frame of each stage, the stream's calls made one by one.
 
-    These are the calls of ``augment_frame`` and ``FrameEncoder.encode`` (through
-    ``encode_cropped``), split where the stages meet; "ground" is the encoder's filled surface.
+    These are the calls of ``augment_frame(crop=True)`` and ``FrameEncoder.encode(cropped=True)``
+    (through ``encode_cropped``), split where the stages meet: "transform_crop" is the global
+    transforms with the encoder's crop in the same pass, "filter_gt" the GT boxes' filter, and
+    "ground" the encoder's filled surface.
     """
     from gadet.geometry import augment as aug
     from gadet.geometry.anchors import generate_anchors
@@ -94,8 +96,8 @@ def stage_split(
     enc, s, db = dm.encoder, dm.augment_settings, dm._gt_database
     rng = np.random.default_rng(rng_seed)
     times: dict[str, list[float]] = {k: [] for k in (
-        "read", "decode", "gt_sampling", "flip_rotate_scale", "crop", "ground", "bev", "anchors",
-        "collate")}
+        "read", "decode", "gt_sampling", "transform_crop", "filter_gt", "ground", "bev",
+        "anchors", "collate")}
     pasted: list[int] = []  # objects GT sampling placed, per frame
     samples, t = [], time.perf_counter()
     for sample in wds.DataPipeline(wds.SimpleShardList(urls), wds.pipelinefilter(tar_samples)()):
@@ -117,12 +119,13 @@ def stage_split(
                 quotas=dict(s.gt_samples), min_points=s.gt_min_points, rng=rng, copy=False)
             pasted.append(len(sampled.names))
         t2 = time.perf_counter()
-        if s is not None:
-            points, boxes, _ = aug.flip_rotate_scale(
+        if s is not None:  # the stream's call: flip, rotation and scale, cropped in one pass
+            pts, boxes, _ = aug.flip_rotate_scale(
                 points, boxes, rng=rng, flip_p=s.flip_p, max_angle_rad=s.rotation_max_rad,
-                min_factor=s.scale_range[0], max_factor=s.scale_range[1])
+                min_factor=s.scale_range[0], max_factor=s.scale_range[1], region=enc.grid)
+        else:
+            pts = enc.crop_points(np.asarray(points, np.float32))
         t3 = time.perf_counter()
-        pts = enc.crop_points(np.asarray(points, np.float32))
         gt_boxes, gt_classes = enc.filter_gt(np.asarray(boxes, np.float32), names)
         t4 = time.perf_counter()
         model = enc.ground_model(pts, rng=rng)
@@ -141,7 +144,7 @@ def stage_split(
         collate([e])
         t8 = time.perf_counter()
         for name, dt_s in zip(
-            ("decode", "gt_sampling", "flip_rotate_scale", "crop", "ground", "bev", "anchors",
+            ("decode", "gt_sampling", "transform_crop", "filter_gt", "ground", "bev", "anchors",
              "collate"),
             (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4, t6 - t5, t7 - t6, t8 - t7), strict=True,
         ):
