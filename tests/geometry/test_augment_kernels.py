@@ -12,14 +12,22 @@ KITTI = "../shared/data/kitti_object/training/velodyne/000002.bin"
 
 
 def _queries(scene, boxes, monkeypatch, enabled):
+    """Each box's ground and non-ground z inside, its occupancy, and the points that pasting an
+    object there would remove (``mark_inside``)."""
     monkeypatch.setenv("GADET_NUMBA", "1" if enabled else "0")
     _jit.numba_enabled.cache_clear()
     try:
-        return [
+        out = [
             (np.sort(scene.z_inside(b, ground=g)), len(scene.z_inside(b, ground=g,
                                                                         first_only=True)))
             for b in boxes for g in (True, False)
         ]
+        removed = []
+        for b in boxes:
+            mark = np.zeros(len(scene._points), bool)
+            scene.mark_inside(b, mark)
+            removed.append(np.flatnonzero(mark))
+        return out, removed
     finally:
         monkeypatch.delenv("GADET_NUMBA")
         _jit.numba_enabled.cache_clear()
@@ -37,12 +45,16 @@ def test_compiled_queries_equal_the_numpy_ones(source, monkeypatch, repo_root):
     boxes = np.c_[rng.uniform(-25, 25, (300, 2)), rng.uniform(-2, 0, 300),
                   rng.uniform(0.5, 5, (300, 2)), rng.uniform(0.5, 2.5, 300),
                   rng.uniform(-np.pi, np.pi, 300)]
-    a = _queries(_Scene(pts, ground, 0.2), boxes, monkeypatch, enabled=False)
-    b = _queries(_Scene(pts, ground, 0.2), boxes, monkeypatch, enabled=True)
+    a, removed_a = _queries(_Scene(pts, ground, 0.2), boxes, monkeypatch, enabled=False)
+    b, removed_b = _queries(_Scene(pts, ground, 0.2), boxes, monkeypatch, enabled=True)
     assert sum(len(z) for z, _ in a) > 1000  # the boxes do hold points
     for (za, fa), (zb, fb) in zip(a, b, strict=True):
         np.testing.assert_array_equal(za, zb)
         assert fa == fb == min(len(za), 1)
+    # a box removes its ground and its non-ground points, and nothing else
+    for k, (ra, rb) in enumerate(zip(removed_a, removed_b, strict=True)):
+        np.testing.assert_array_equal(ra, rb)
+        assert len(ra) == len(a[2 * k][0]) + len(a[2 * k + 1][0])
 
 
 def test_compiled_point_index_is_the_numpy_one(monkeypatch):

@@ -48,30 +48,46 @@ def box_points(order, starts, n_b, a0, a1, b0, b1, xyz, is_ground, want_ground, 
     int
         How many points were written (at most 1 with ``first_only``).
     """
-    hl = 0.5 * box[3]
-    hw = 0.5 * box[4]
-    hh = 0.5 * box[5]
     n = 0
     for a in range(a0, a1 + 1):
         for t in range(starts[a * n_b + b0], starts[a * n_b + b1 + 1]):
             k = order[t]
             if is_ground[k] != want_ground:
                 continue
-            x = xyz[k, 0]
-            y = xyz[k, 1]
-            if not (abs(x - cx) <= r and abs(y - cy) <= r):
-                continue
-            dx = np.float64(x) - box[0]
-            dy = np.float64(y) - box[1]
-            lx = cos * dx + sin * dy
-            ly = -sin * dx + cos * dy
-            dz = np.float64(xyz[k, 2]) - box[2]
-            if abs(lx) <= hl and abs(ly) <= hw and abs(dz) <= hh:
+            if _inside(xyz, k, cx, cy, r, box, cos, sin):
                 out_z[n] = xyz[k, 2]
                 n += 1
                 if first_only:
                     return n
     return n
+
+
+@numba.njit(cache=True, nogil=True)
+def mark_box_points(order, starts, n_b, a0, a1, b0, b1, xyz, cx, cy, r, box, cos, sin, mark):
+    """``mark[k] = True`` for every scene point ``k`` inside ``box`` among the index cells
+    ``[a0, a1] x [b0, b1]``, ground or not: ``_Scene.near_index`` followed by ``points_in_boxes``
+    (the same tests as :func:`box_points`), for the points a pasted object replaces."""
+    for a in range(a0, a1 + 1):
+        for t in range(starts[a * n_b + b0], starts[a * n_b + b1 + 1]):
+            k = order[t]
+            if _inside(xyz, k, cx, cy, r, box, cos, sin):
+                mark[k] = True
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _inside(xyz, k, cx, cy, r, box, cos, sin):
+    """Point ``k`` passes the float32 square prefilter ``|x - cx|, |y - cy| <= r`` and lies in
+    ``box`` by the float64 test of ``points_in_boxes`` (its half extents, ``|local| <= half``)."""
+    x = xyz[k, 0]
+    y = xyz[k, 1]
+    if not (abs(x - cx) <= r and abs(y - cy) <= r):
+        return False
+    dx = np.float64(x) - box[0]
+    dy = np.float64(y) - box[1]
+    lx = cos * dx + sin * dy
+    ly = -sin * dx + cos * dy
+    dz = np.float64(xyz[k, 2]) - box[2]
+    return abs(lx) <= 0.5 * box[3] and abs(ly) <= 0.5 * box[4] and abs(dz) <= 0.5 * box[5]
 
 
 @numba.njit(cache=True, nogil=True)

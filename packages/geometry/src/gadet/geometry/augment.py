@@ -487,6 +487,28 @@ class _Scene:
         )
         return out[:n].copy()
 
+    def mark_inside(self, box: np.ndarray, mark: np.ndarray) -> None:
+        """``mark[k] = True`` for the scene's points inside ``box``: ``near_index`` and
+        ``points_in_boxes``, or their compiled twin for float32 points (the same points)."""
+        p = self._points
+        if not (numba_enabled() and p.dtype == np.float32):
+            idx = self.near_index(box)
+            if len(idx):
+                mark[idx[points_in_boxes(p[idx, :3], box[None])[:, 0]]] = True
+            return
+        from gadet.geometry import _augment_kernels  # imports numba
+
+        if not self._ready:
+            self._prepare()
+        ix = self.index
+        r = _square_radius(box)
+        b = np.asarray(box, np.float64)
+        _augment_kernels.mark_box_points(
+            ix.order, ix.starts, ix.n_b, *ix.cell_spans(float(b[0]), float(b[1]), r), self.xyz,
+            np.float32(b[0]), np.float32(b[1]), np.float32(r), b, float(np.cos(b[6])),
+            float(np.sin(b[6])), mark,
+        )
+
     def near_index(self, box: np.ndarray) -> np.ndarray:
         """Indices of the scene's points within the box's BEV square (their own dtype's test)."""
         idx = self._square(box)
@@ -736,9 +758,7 @@ def sample_ground_truth(
     if k:
         remove = np.zeros(len(p), bool)
         for box in np.asarray(placed_boxes):
-            idx = scene.near_index(box)
-            if len(idx):
-                remove[idx[points_in_boxes(p[idx, :3], box[None])[:, 0]]] = True
+            scene.mark_inside(box, remove)
         # the frame is assembled in one array: the kept scene rows, then each pasted object
         objects = [np.asarray(database_points[i], np.float32) for i in placed_index]
         n_removed = int(remove.sum())
