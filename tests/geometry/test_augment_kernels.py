@@ -79,3 +79,30 @@ def test_compiled_point_index_is_the_numpy_one(monkeypatch):
     np.testing.assert_array_equal(a.starts, b.starts)
     assert (a.x0, a.y0, a.cell_m, a.n_a, a.n_b) == (b.x0, b.y0, b.cell_m, b.n_a, b.n_b)
     assert a.starts[-1] == len(x) and np.all(np.diff(a.starts) >= 0)
+
+
+def test_compiled_footprint_test_is_the_numpy_one(monkeypatch, repo_root):
+    """_local_ground_many's compiled loop gives the sample arrays' heights and tests: the same
+    centres where the footprint is ground and flat enough, NaN at the same candidates."""
+    pytest.importorskip("numba")
+    from gadet.geometry.augment import _local_ground_many
+
+    pts = np.fromfile(repo_root / KITTI, np.float32).reshape(-1, 4)
+    # bridged over the ring gaps as GT sampling reads it, so that some footprints pass
+    ground = estimate_ground_surface(pts, BevGrid(cell_size_m=0.2)).fill(5)
+    rng = np.random.default_rng(5)
+    n_obj, n_try = 12, 8
+    cands = np.zeros((n_obj, n_try, 7))
+    cands[:, :, :2] = rng.uniform(-20, 20, (n_obj, n_try, 2))
+    cands[:, :, 3:6] = rng.uniform([0.5, 0.5, 1.0], [5.0, 2.5, 2.0], (n_obj, 1, 3))
+    cands[:, :, 6] = rng.uniform(-np.pi, np.pi, (n_obj, n_try))
+    runs = {}
+    for flag in ("0", "1"):
+        monkeypatch.setenv("GADET_NUMBA", flag)
+        _jit.numba_enabled.cache_clear()
+        try:
+            runs[flag] = _local_ground_many(ground, cands, step_m=0.2, max_range_m=0.25)
+        finally:
+            _jit.numba_enabled.cache_clear()
+    np.testing.assert_array_equal(runs["0"], runs["1"])
+    assert 0 < np.isfinite(runs["1"]).sum() < n_obj * n_try  # both outcomes occur

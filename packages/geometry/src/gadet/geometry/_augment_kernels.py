@@ -19,6 +19,8 @@ import math
 import numba
 import numpy as np
 
+from gadet.geometry._ground_kernels import _bits, height_of
+
 
 @numba.njit(cache=True, nogil=True)
 def box_points(order, starts, n_b, a0, a1, b0, b1, xyz, is_ground, want_ground, cx, cy, r,
@@ -88,6 +90,56 @@ def _inside(xyz, k, cx, cy, r, box, cos, sin):
     ly = -sin * dx + cos * dy
     dz = np.float64(xyz[k, 2]) - box[2]
     return abs(lx) <= 0.5 * box[3] and abs(ly) <= 0.5 * box[4] and abs(dz) <= 0.5 * box[5]
+
+
+@numba.njit(cache=True, nogil=True)
+def footprint_ground(cx, cy, cos, sin, u, v, starts, max_range_m, x0, y0, inv_cell, n_x, n_y,
+                     height, out):
+    """``_local_ground_many`` on a :class:`~gadet.geometry.ground.GroundSurface`, without the
+    sample arrays: per candidate, its footprint samples' heights (the compiled ``height_at``),
+    then ``centre if isfinite(centre) and max - min <= max_range_m else NaN``.
+
+    Parameters
+    ----------
+    cx, cy, cos, sin : ndarray of shape (C, T), float64
+        The candidates' centres and ``np.cos``, ``np.sin`` of their yaws.
+    u, v : ndarray of shape (S_total,), float64
+        The box-frame sample offsets of every object, one after another (``_footprint_grid``).
+    starts : ndarray of shape (C + 1,), int64
+        Object ``k``'s offsets are ``u[starts[k] : starts[k + 1]]``.
+    max_range_m : float
+    x0, y0, inv_cell, n_x, n_y, height :
+        ``GroundSurface._compiled_lookup()``.
+    out : ndarray of shape (C, T), float64
+        Out.
+
+    Notes
+    -----
+    A sample's position is ``(x + c u) - s v`` and ``(y + s u) + c v`` in float64, as NumPy
+    evaluates ``x + c * u - s * v``; its height is float32, widened exactly, so max and min are
+    NumPy's. A NaN sample makes NumPy's max - min NaN (not <= the range): here, not flat.
+    """
+    bx = _bits(np.float32(n_x))
+    by = _bits(np.float32(n_y))
+    n_obj, n_try = cx.shape
+    for k in range(n_obj):
+        for t in range(n_try):
+            x = cx[k, t]
+            y = cy[k, t]
+            c = cos[k, t]
+            s = sin[k, t]
+            centre = np.float64(height_of(x, y, x0, y0, inv_cell, bx, by, height))
+            lo = np.inf
+            hi = -np.inf
+            finite = True
+            for q in range(starts[k], starts[k + 1]):
+                h = np.float64(height_of(x + c * u[q] - s * v[q], y + s * u[q] + c * v[q],
+                                         x0, y0, inv_cell, bx, by, height))
+                finite &= math.isfinite(h)
+                lo = min(lo, h)
+                hi = max(hi, h)
+            ok = finite and math.isfinite(centre) and hi - lo <= max_range_m
+            out[k, t] = centre if ok else np.nan
 
 
 @numba.njit(cache=True, nogil=True)

@@ -393,15 +393,19 @@ def heights_at(xy, x0, y0, inv_cell, n_x, n_y, height, out):
     """
     bx = _bits(np.float32(n_x))
     by = _bits(np.float32(n_y))
-    nan = np.float32(np.nan)
     for k in range(xy.shape[0]):
-        fx = (np.float32(xy[k, 0]) - x0) * inv_cell
-        fy = (np.float32(xy[k, 1]) - y0) * inv_cell
-        if (_bits(fx) < bx) & (_bits(fy) < by):  # non-short-circuit: one branch
-            out[k] = height[np.uint64(np.int32(fx)), np.uint64(np.int32(fy))]
-        else:
-            out[k] = nan
+        out[k] = height_of(xy[k, 0], xy[k, 1], x0, y0, inv_cell, bx, by, height)
     return 0
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def height_of(x, y, x0, y0, inv_cell, bx, by, height):
+    """:func:`heights_at` of one position (``bx, by``: the bits of ``float32(n_x), (n_y)``)."""
+    fx = (np.float32(x) - x0) * inv_cell
+    fy = (np.float32(y) - y0) * inv_cell
+    if (_bits(fx) < bx) & (_bits(fy) < by):  # non-short-circuit: one branch
+        return height[np.uint64(np.int32(fx)), np.uint64(np.int32(fy))]
+    return np.float32(np.nan)
 
 
 @_njit

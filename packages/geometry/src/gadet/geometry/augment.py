@@ -69,6 +69,7 @@ from gadet.geometry.boxes import (
     wrap_angle,
 )
 from gadet.geometry.grid import BevGrid
+from gadet.geometry.ground import GroundSurface
 
 DEFAULT_FOOTPRINT_STEP_M = 0.2
 DEFAULT_MAX_GROUND_RANGE_M = 0.25
@@ -251,9 +252,30 @@ def _local_ground_many(
 
     The footprint test per candidate is ``isfinite(centre) and max - min <= max_range_m`` over
     its samples: NaN (and an infinite height) in a footprint makes ``max - min`` NaN or
-    infinite, so this is :func:`_local_ground`'s "all finite and flat enough".
+    infinite, so this is :func:`_local_ground`'s "all finite and flat enough". On a
+    :class:`~gadet.geometry.ground.GroundSurface` with numba, one compiled loop reads the samples
+    without building them (:func:`gadet.geometry._augment_kernels.footprint_ground`, the same
+    heights and tests).
     """
     n_obj, n_try = cands.shape[:2]
+    lookup = ground._compiled_lookup() if (
+        numba_enabled() and type(ground) is GroundSurface and n_obj) else None
+    if lookup is not None:
+        from gadet.geometry import _augment_kernels  # imports numba
+
+        grids = [_footprint_grid(float(b[0, 3]), float(b[0, 4]), float(step_m)) for b in cands]
+        starts = np.zeros(n_obj + 1, np.int64)
+        np.cumsum([g[0].shape[1] for g in grids], out=starts[1:])
+        out = np.empty((n_obj, n_try))
+        _augment_kernels.footprint_ground(
+            np.ascontiguousarray(cands[:, :, 0]), np.ascontiguousarray(cands[:, :, 1]),
+            # the very calls of _footprints_xy (NumPy's SIMD cos may round otherwise on
+            # other strides)
+            np.cos(cands[:, :, 6:7])[..., 0], np.sin(cands[:, :, 6:7])[..., 0],
+            np.concatenate([g[0][0] for g in grids]), np.concatenate([g[1][0] for g in grids]),
+            starts, float(max_range_m), *lookup, out,
+        )
+        return out
     x, y = _footprints_xy(cands, step_m)  # (C, T, S)
     n_s = x.shape[2]
     n_samples = x.size

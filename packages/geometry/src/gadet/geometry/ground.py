@@ -269,24 +269,35 @@ class GroundSurface:
     def _height_at(self, q: np.ndarray, *, compiled: bool | None = None) -> np.ndarray:
         """:meth:`height_at` of checked positions; ``compiled`` picks the numba kernel (default:
         :func:`gadet.geometry._jit.numba_enabled`) or the numpy code, the reference."""
-        z_mid = np.float32(0.5 * (self.grid.z_min_m + self.grid.z_max_m))  # any z inside the band
-        if (numba_enabled() if compiled is None else compiled) and self._compiles(q):
-            z0, inv_q = height_codes_scale(self.grid)
-            # the kernel tests x and y only: it is exact when the band's middle, the z that the
-            # numpy code gives every position, passes the band test (any non-degenerate band)
-            if np.array((z_mid - z0) * inv_q).view(np.uint32) < _float_bits(_N_CODES):
-                from gadet.geometry import _ground_kernels as _kernels  # imports numba
+        use = numba_enabled() if compiled is None else compiled
+        lookup = self._compiled_lookup() if use and self._compiles(q) else None
+        if lookup is not None:
+            from gadet.geometry import _ground_kernels as _kernels  # imports numba
 
-                out = np.empty(len(q), dtype=np.float32)
-                _kernels.heights_at(
-                    q, np.float32(self.grid.x_min_m), np.float32(self.grid.y_min_m),
-                    np.float32(1.0 / self.grid.cell_size_m), *self.grid.shape, self.height, out,
-                )
-                return out
+            out = np.empty(len(q), dtype=np.float32)
+            _kernels.heights_at(q, *lookup, out)
+            return out
+        z_mid = np.float32(0.5 * (self.grid.z_min_m + self.grid.z_max_m))  # any z inside the band
         p = np.zeros((len(q), 3), dtype=np.float32)
         p[:, :2] = q[:, :2]
         p[:, 2] = z_mid
         return self._lookup(p)[0]
+
+    def _compiled_lookup(self) -> tuple | None:
+        """``(x0, y0, inv_cell, n_x, n_y, height)``, the arguments of the compiled look-up
+        (``_ground_kernels.heights_at``), or None where it would not be exact.
+
+        The kernel tests x and y only: it is exact when the band's middle, the z that the numpy
+        code gives every position, passes the band test (any non-degenerate band).
+        """
+        if self.height.dtype != np.float32:
+            return None
+        z_mid = np.float32(0.5 * (self.grid.z_min_m + self.grid.z_max_m))
+        z0, inv_q = height_codes_scale(self.grid)
+        if not np.array((z_mid - z0) * inv_q).view(np.uint32) < _float_bits(_N_CODES):
+            return None
+        return (np.float32(self.grid.x_min_m), np.float32(self.grid.y_min_m),
+                np.float32(1.0 / self.grid.cell_size_m), *self.grid.shape, self.height)
 
     def _compiles(self, q: np.ndarray) -> bool:
         """Whether the compiled look-ups take these coordinates: native float32 or float64 (the
