@@ -62,6 +62,29 @@ def _column_pass(invalid, ft0):
 
 
 @_njit
+def _envelope(rows, i, g, a):
+    """The lower envelope of row ``i``'s sites (:func:`_row_pass`): their columns into
+    ``g[: top + 1]`` and their ``A = d^2 + j^2`` into ``a``; returns ``top`` (-1: no site)."""
+    m = -1
+    for j in range(rows.shape[0]):
+        r = rows[j]
+        if r >= 0:
+            d = np.int64(r - i)
+            w = np.int64(j)
+            a_w = d * d + w * w
+            while m >= 1:
+                v = np.int64(g[m])
+                u = np.int64(g[m - 1])
+                if (a_w - a[m]) * (v - u) >= (a[m] - a[m - 1]) * (w - v):
+                    break
+                m -= 1
+            m += 1
+            g[m] = j
+            a[m] = a_w
+    return m
+
+
+@_njit
 def _row_pass(rows, i, g, a, out0, out1):
     """SciPy's ``_VoronoiFT`` along axis 1 on row ``i``: ``rows[j]`` is the column pass's row of
     column j's feature (its column is j), -1 for none; the result goes to ``out0, out1``.
@@ -81,22 +104,7 @@ def _row_pass(rows, i, g, a, out0, out1):
     ``g`` and ``a`` are scratch of length ``len(rows)``.
     """
     n = rows.shape[0]
-    m = -1
-    for j in range(n):
-        r = rows[j]
-        if r >= 0:
-            d = np.int64(r - i)
-            w = np.int64(j)
-            a_w = d * d + w * w
-            while m >= 1:
-                v = np.int64(g[m])
-                u = np.int64(g[m - 1])
-                if (a_w - a[m]) * (v - u) >= (a[m] - a[m - 1]) * (w - v):
-                    break
-                m -= 1
-            m += 1
-            g[m] = j
-            a[m] = a_w
+    m = _envelope(rows, i, g, a)
     if m < 0:  # no valid cell at all: SciPy leaves the row as it is
         for j in range(n):
             out0[j] = rows[j]
@@ -209,6 +217,49 @@ def fill_within_reach(height, invalid, reach, k2, ft0, out):
                 row_out[x] = height[rows[j], j]
             else:
                 row_out[x] = nan
+
+
+@_njit
+def fill_nearest_heights(height, invalid, ft0, out):
+    """``out = height[feature_transform(invalid)]``: every cell takes its nearest valid cell's
+    height, the transform's cells, without its index arrays.
+
+    The column pass and each row's lower envelope are :func:`feature_transform`'s; the walk
+    along the row is :func:`_row_pass`'s, writing the current site's height instead of its row
+    and column, so that the gather pass and the two index arrays go.
+
+    Parameters
+    ----------
+    height : ndarray of shape (n0, n1), float32
+        NaN where invalid; at least one cell valid.
+    invalid : ndarray of shape (n0, n1), bool
+        ``isnan(height)``.
+    ft0 : ndarray of shape (n0, n1), int32
+        Scratch: the column pass.
+    out : ndarray of shape (n0, n1), float32
+        Output.
+    """
+    n0, n1 = invalid.shape
+    _column_pass(invalid, ft0)
+    g = np.empty(n1, np.int32)
+    a = np.empty(n1, np.int64)
+    for i in range(n0):
+        rows = ft0[i]
+        top = _envelope(rows, i, g, a)
+        row_out = out[i]
+        m = 0
+        k = np.int64(g[0])
+        value = height[rows[k], k]
+        for x in range(n1):
+            two_x = 2 * np.int64(x)
+            while m < top:
+                k_next = np.int64(g[m + 1])
+                if a[m + 1] - a[m] >= two_x * (k_next - k):
+                    break
+                m += 1
+                k = k_next
+                value = height[rows[k], k]
+            row_out[x] = value
 
 
 @_njit

@@ -410,8 +410,9 @@ def fill_nearest(height: np.ndarray) -> np.ndarray:
     The same array as ``GroundSurface(grid, height).fill(np.inf).height`` (the same feature
     transform, so the same cell wins a tie), without the distances, which an infinite fill
     never reads. Where numba is installed (:func:`gadet.geometry._jit.numba_enabled`) the
-    transform is the compiled twin of SciPy's in :mod:`gadet.models.data._kernels` (about twice
-    as fast, the same cells bit for bit).
+    transform is the compiled twin of SciPy's in :mod:`gadet.models.data._kernels`, with each
+    row's walk writing the heights itself (``fill_nearest_heights``: the same cells bit for bit,
+    about 3 times faster than SciPy and its gather).
 
     Parameters
     ----------
@@ -426,13 +427,13 @@ def fill_nearest(height: np.ndarray) -> np.ndarray:
     invalid = np.isnan(height)
     if not invalid.any() or invalid.all():
         return height.copy()
-    ii, jj = _nearest_valid(invalid)
-    if numba_enabled():
+    if numba_enabled() and height.dtype == np.float32:
         from gadet.models.data import _kernels  # imports numba
 
         out = np.empty(height.shape, np.float32)
-        _kernels.fill_from_features(height, ii, jj, out)
+        _kernels.fill_nearest_heights(height, invalid, np.empty(height.shape, np.int32), out)
         return out
+    ii, jj = _nearest_valid(invalid)
     lin = ii * height.shape[1]
     lin += jj
     return height.reshape(-1).take(lin).astype(np.float32, copy=False)
