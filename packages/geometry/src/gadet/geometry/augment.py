@@ -43,8 +43,10 @@ removal) then reads the points of a few index cells instead of the whole frame. 
 sample grid is cached per object size. The overlap test clips polygons only for boxes within
 1 mm of touching (:func:`_overlaps`), and the bottom height's percentiles are NumPy's arithmetic
 without its per-call overhead (:func:`_percentiles`). Placements, points and draws are those of
-the direct computation, bit for bit (tests/geometry/test_augment.py keeps it as a reference);
-on the 9 KITTI sweeps at 0.2 m the placement path takes about 16 ms per frame.
+the direct computation, bit for bit (tests/geometry/test_augment.py keeps it as a reference).
+Where numba is installed the footprint test, the point queries and the removal of the replaced
+points are compiled loops (:mod:`gadet.geometry._augment_kernels`, the same results); on the 9
+KITTI sweeps at 0.2 m the placement path takes about 13 ms per frame.
 :func:`flip_rotate_scale` is the three global transforms in one pass, the same arrays.
 """
 

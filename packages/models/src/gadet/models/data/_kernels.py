@@ -11,7 +11,7 @@ int64 arithmetic here is; :func:`_row_pass` says how its tests are rearranged);
 tests/models/test_data.py compares it with SciPy. The pass along axis 0
 is written as two row-major sweeps (on one line every cell is a feature of the lower envelope, so
 SciPy's walk reduces to "the nearer of the valid cells before and after, the one before on a
-tie").
+tie"). :func:`fill_nearest_heights` is the same transform writing the heights themselves.
 
 :func:`fill_within_reach` is the fill within a few cells (GT sampling's ring-gap bridge) as a
 scan of the nearby columns instead of the transform's row pass, the same cells.
@@ -226,7 +226,9 @@ def fill_nearest_heights(height, invalid, ft0, out):
 
     The column pass and each row's lower envelope are :func:`feature_transform`'s; the walk
     along the row is :func:`_row_pass`'s, writing the current site's height instead of its row
-    and column, so that the gather pass and the two index arrays go.
+    and column, so that the gather pass and the two index arrays go. The walk is written out in
+    both: a shared helper returning ``(m, k)`` (``inline="always"``) made both loops about twice
+    as slow.
 
     Parameters
     ----------

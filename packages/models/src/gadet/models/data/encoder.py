@@ -477,7 +477,9 @@ def fill_within(height: np.ndarray, k_cells: float) -> np.ndarray:
         from gadet.models.data import _kernels  # imports numba
 
         out = np.empty(height.shape, np.float32)
-        if k_cells <= _kernels.MAX_SCAN_REACH and height.dtype == np.float32:
+        # the scan packs (d^2, column) into an int64: exact for grids below 2^20 cells a side
+        if (k_cells <= _kernels.MAX_SCAN_REACH and height.dtype == np.float32
+                and max(height.shape) < 1 << 20):
             scratch = np.empty(height.shape, np.int32)
             _kernels.fill_within_reach(height, invalid, int(np.floor(k_cells)),
                                        float(k_cells) ** 2, scratch, out)
