@@ -34,7 +34,8 @@ class AugmentSettings:
         0.5 to 1.5 m apart on the road at 15 to 40 m, so at 0.1 or 0.2 m cells every footprint
         there holds empty cells, and on the 9 KITTI frames the unfilled surface let GT sampling
         place nothing at all (0 of 35 quota slots per frame, at either resolution). Growing it by
-        1.0 m places 8.2 objects per frame at 0.2 m and 4.3 at 0.1 m; occlusion shadows wider
+        1.0 m places 7.5 objects per frame at 0.2 m and 7.5 at 0.1 m (3 to 12; the 9 frames x 4
+        seeds, the data module's default quotas); occlusion shadows wider
         than 2 m (behind cars, walls) stay unfilled, and the free-space and ground-point tests
         (steps 3 and 4 of :mod:`gadet.geometry.augment`) still read only observed points.
         0 keeps the unfilled surface. The plane has no empty cells and ignores it.
