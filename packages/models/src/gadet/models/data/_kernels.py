@@ -265,15 +265,6 @@ def fill_nearest_heights(height, invalid, ft0, out):
 
 
 @_njit
-def fill_from_features(height, ft0, ft1, out):
-    """``out[i, j] = height[ft0[i, j], ft1[i, j]]``."""
-    n0, n1 = height.shape
-    for i in range(n0):
-        for j in range(n1):
-            out[i, j] = height[ft0[i, j], ft1[i, j]]
-
-
-@_njit
 def fill_from_features_within(height, ft0, ft1, k2, out):
     """``out[i, j] = height[ft0[i, j], ft1[i, j]]`` where that cell lies within ``sqrt(k2)``
     cells (squared Euclidean distance ``<= k2``, float64 as in ``fill_within``), else NaN."""
