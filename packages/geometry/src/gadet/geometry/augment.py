@@ -196,11 +196,16 @@ def _footprint_xy(boxes: np.ndarray, step_m: float) -> tuple[np.ndarray, np.ndar
     return x[0], y[0]
 
 
+def _object_grids(cands: np.ndarray, step_m: float) -> list[tuple[np.ndarray, np.ndarray]]:
+    """:func:`_footprint_grid` of each object of ``cands`` (C, T, 7), its tries sharing a size."""
+    return [_footprint_grid(float(b[0, 3]), float(b[0, 4]), float(step_m)) for b in cands]
+
+
 def _footprints_xy(cands: np.ndarray, step_m: float) -> tuple[np.ndarray, np.ndarray]:
     """(C, T, S) x and y of the footprint samples of objects ``cands`` (C, T, 7), each object's
     tries sharing one size. Objects with fewer samples than the largest (S) repeat their own
     first one, which changes no footprint's max, min or finiteness."""
-    grids = [_footprint_grid(float(b[0, 3]), float(b[0, 4]), float(step_m)) for b in cands]
+    grids = _object_grids(cands, step_m)
     n_s = max(u.shape[1] for u, _ in grids)
     u = np.empty((len(cands), 1, n_s))
     v = np.empty((len(cands), 1, n_s))
@@ -265,7 +270,7 @@ def _local_ground_many(
     if lookup is not None:
         from gadet.geometry import _augment_kernels  # imports numba
 
-        grids = [_footprint_grid(float(b[0, 3]), float(b[0, 4]), float(step_m)) for b in cands]
+        grids = _object_grids(cands, step_m)
         starts = np.zeros(n_obj + 1, np.int64)
         np.cumsum([g[0].shape[1] for g in grids], out=starts[1:])
         out = np.empty((n_obj, n_try))
@@ -497,19 +502,26 @@ class _Scene:
             return z[:1] if first_only else z
         from gadet.geometry import _augment_kernels  # imports numba
 
+        cells, square = self._kernel_query(box)
+        out = self._z_buffer
+        n = _augment_kernels.box_points(
+            *cells, self.xyz, self.is_ground, ground, *square, first_only, out
+        )
+        return out[:n].copy()
+
+    def _kernel_query(self, box: np.ndarray) -> tuple[tuple, tuple]:
+        """The compiled queries' arguments for ``box``: the index cells they read
+        ``(order, starts, n_b, a0, a1, b0, b1)`` and the box ``(cx, cy, r, box, cos, sin)``
+        (float32 square prefilter, float64 box, ``np.cos`` and ``np.sin`` of its yaw)."""
         if not self._ready:
             self._prepare()
         ix = self.index
         r = _square_radius(box)
-        a0, a1, b0, b1 = ix.cell_spans(float(box[0]), float(box[1]), r)
         b = np.asarray(box, np.float64)
-        out = self._z_buffer
-        n = _augment_kernels.box_points(
-            ix.order, ix.starts, ix.n_b, a0, a1, b0, b1, self.xyz, self.is_ground, ground,
-            np.float32(b[0]), np.float32(b[1]), np.float32(r), b, float(np.cos(b[6])),
-            float(np.sin(b[6])), first_only, out,
-        )
-        return out[:n].copy()
+        cells = (ix.order, ix.starts, ix.n_b, *ix.cell_spans(float(b[0]), float(b[1]), r))
+        square = (np.float32(b[0]), np.float32(b[1]), np.float32(r), b, float(np.cos(b[6])),
+                  float(np.sin(b[6])))
+        return cells, square
 
     def mark_inside(self, box: np.ndarray, mark: np.ndarray) -> None:
         """``mark[k] = True`` for the scene's points inside ``box``: ``near_index`` and
@@ -522,16 +534,8 @@ class _Scene:
             return
         from gadet.geometry import _augment_kernels  # imports numba
 
-        if not self._ready:
-            self._prepare()
-        ix = self.index
-        r = _square_radius(box)
-        b = np.asarray(box, np.float64)
-        _augment_kernels.mark_box_points(
-            ix.order, ix.starts, ix.n_b, *ix.cell_spans(float(b[0]), float(b[1]), r), self.xyz,
-            np.float32(b[0]), np.float32(b[1]), np.float32(r), b, float(np.cos(b[6])),
-            float(np.sin(b[6])), mark,
-        )
+        cells, square = self._kernel_query(box)
+        _augment_kernels.mark_box_points(*cells, self.xyz, *square, mark)
 
     def near_index(self, box: np.ndarray) -> np.ndarray:
         """Indices of the scene's points within the box's BEV square (their own dtype's test)."""
