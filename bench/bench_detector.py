@@ -128,7 +128,7 @@ def bench_training(frames, steps: int) -> dict:
         batch = batches[step % len(batches)]
         gen = torch.Generator().manual_seed(step)
         t0 = clock()
-        _, losses = model.model(batch.bev, batch.anchors, batch.anchor_valid,
+        _, losses = model.model(batch.bev, batch.anchors,
                                 gt_boxes=batch.gt_boxes, gt_classes=batch.gt_classes,
                                 generator=gen)
         loss = torch.stack(list(losses.values())).sum()
@@ -203,8 +203,7 @@ class _Variant:
             timed(pipe, "anchors", anchors_of, pts, ground_model)
             # (the same encoding again, untimed, packed as the detector's batch)
             batch = collate([enc.encode(points, boxes, names, ground=ground_model)])
-            timed(pipe, "detector", self.model.model, batch.bev, batch.anchors,
-                  batch.anchor_valid)
+            timed(pipe, "detector", self.model.model, batch.bev, batch.anchors)
             # the one graph, stage by stage
             tensor = torch.from_numpy(points)
             st: dict[str, list[float]] = {}

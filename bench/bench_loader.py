@@ -83,10 +83,10 @@ def stage_split(
     These are the calls of ``augment_frame(crop=True)`` and ``FrameEncoder.encode(cropped=True)``
     (through ``encode_cropped``), split where the stages meet: "transform_crop" is the global
     transforms with the encoder's crop in the same pass, "filter_gt" the GT boxes' filter, and
-    "ground" the encoder's filled surface.
+    "ground" the encoder's surface (unfilled), "anchors" the lattice points' ground heights and
+    the pruning.
     """
     from gadet.geometry import augment as aug
-    from gadet.geometry.anchors import generate_anchors
     from gadet.geometry.bev import bev_features_and_counts
     from gadet.models.data import collate, decode_sample
     from gadet.models.data.augment import bridge_ring_gaps
@@ -128,18 +128,17 @@ def stage_split(
         t3 = time.perf_counter()
         gt_boxes, gt_classes = enc.filter_gt(np.asarray(boxes, np.float32), names)
         t4 = time.perf_counter()
-        model = enc.ground_model(pts, rng=rng)
-        height = enc._height_grid(model, True)
+        model = enc.ground_model(pts, rng=rng, filled=False)
         t5 = time.perf_counter()
         bev, counts = bev_features_and_counts(
             pts, enc.grid, model, slice_min_m=enc.slice_min_m, slice_max_m=enc.slice_max_m,
             n_slices=enc.n_slices)
         t6 = time.perf_counter()
-        a = generate_anchors(pts, enc.grid, model, enc.anchor_sizes, stride_m=enc.anchor_stride_m,
-                             min_points=enc.min_points, ground_height=height, cell_counts=counts)
+        ground_z = enc.lattice_ground(model)
+        keep = enc.lattice.keep(counts, enc.min_points)
         t7 = time.perf_counter()
-        e = EncodedFrame(bev=bev, ground_height=height, anchors=a.boxes, anchor_valid=a.keep,
-                         anchor_class=a.class_index, gt_boxes=gt_boxes, gt_classes=gt_classes,
+        e = EncodedFrame(bev=bev, lattice=enc.lattice, anchor_ground_z=ground_z,
+                         anchor_valid=keep, gt_boxes=gt_boxes, gt_classes=gt_classes,
                          points=pts, frame_id="x")
         collate([e])
         t8 = time.perf_counter()
@@ -231,7 +230,7 @@ def main(argv: list[str] | None = None) -> dict:
     }
     enc = dm.encoder
     result["anchors_per_frame"] = int(enc.encode(frames[0].points[:1], frames[0].boxes[:0], ())
-                                      .anchors.shape[0])
+                                      .anchor_valid.shape[0])
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=2) + "\n")
 

@@ -126,11 +126,18 @@ def test_decode_sample_roundtrip_and_missing_member(tmp_path):
 # -- collate ---------------------------------------------------------------------------------------
 
 
-def _encoded(n_points: int, n_boxes: int, fid: str) -> EncodedFrame:
+#: 4 x 3 cells of 0.5 m; a 0.5 m lattice of one 1 m cube class: L = 12 points, A = 24 anchors.
+_COLLATE_GRID = BevGrid(0.0, 2.0, 0.0, 1.5, -3.0, 3.0, 0.5)
+
+
+def _encoded(n_points: int, n_boxes: int, fid: str, ground_z: float = 0.0,
+             grid: BevGrid = _COLLATE_GRID) -> EncodedFrame:
+    from gadet.geometry.anchors import lattice_plan
+
+    plan = lattice_plan(grid, {"Car": (1.0, 1.0, 1.0)}, stride_m=0.5)
     return EncodedFrame(
-        bev=np.ones((6, 4, 3), np.float32), ground_height=np.zeros((4, 3), np.float32),
-        anchors=np.zeros((5, 7), np.float32), anchor_valid=np.ones(5, bool),
-        anchor_class=np.zeros(5, np.int64),
+        bev=np.ones((6, 4, 3), np.float32), lattice=plan,
+        anchor_ground_z=np.full(12, ground_z, np.float32), anchor_valid=np.ones(24, bool),
         gt_boxes=np.arange(7 * n_boxes, dtype=np.float32).reshape(n_boxes, 7) + 1,
         gt_classes=np.arange(n_boxes, dtype=np.int64), points=np.ones((n_points, 4), np.float32),
         frame_id=fid,
@@ -138,27 +145,54 @@ def _encoded(n_points: int, n_boxes: int, fid: str) -> EncodedFrame:
 
 
 def test_collate_pads_boxes_and_points():
-    batch = collate([_encoded(3, 2, "a"), _encoded(5, 0, "b")])
+    batch = collate([_encoded(3, 2, "a", ground_z=-1.5), _encoded(5, 0, "b")])
     assert isinstance(batch, Batch) and len(batch) == 2
-    assert batch.bev.shape == (2, 6, 4, 3) and batch.anchors.shape == (2, 5, 7)
+    assert batch.bev.shape == (2, 6, 4, 3) and batch.anchors.dense().shape == (2, 24, 7)
     assert batch.gt_boxes.shape == (2, 2, 7) and batch.points.shape == (2, 5, 4)
     assert batch.gt_classes.tolist() == [[0, 1], [IGNORED_CLASS, IGNORED_CLASS]]
     assert torch.all(batch.gt_boxes[1] == 0) and batch.gt_boxes[0, 1, 0] == 8.0
     assert batch.points_valid.tolist() == [[True] * 3 + [False] * 2, [True] * 5]
     assert torch.all(batch.points[0, 3:] == 0)
     assert batch.frame_ids == ["a", "b"]
-    assert batch.gt_classes.dtype == torch.int64 and batch.anchor_valid.dtype == torch.bool
+    assert batch.gt_classes.dtype == torch.int64 and batch.anchors.valid.dtype == torch.bool
+    # z = ground + h / 2; the first anchor stands at the first lattice point (0.25, 0.25), yaw 0
+    boxes = batch.anchors.dense()
+    assert boxes[0, :, 2].tolist() == [-1.0] * 24 and boxes[1, :, 2].tolist() == [0.5] * 24
+    assert boxes[0, 0].tolist() == [0.25, 0.25, -1.0, 1.0, 1.0, 1.0, 0.0]
+    assert batch.anchors.lattice.point.tolist() == [k // 2 for k in range(24)]
+    # the lattice tensors are made once, not per batch
+    assert collate([_encoded(1, 0, "c")]).anchors.lattice is batch.anchors.lattice
 
 
 def test_collate_all_empty_and_mismatch():
     batch = collate([_encoded(0, 0, "a"), _encoded(0, 0, "b")])
     assert batch.gt_boxes.shape == (2, 0, 7) and batch.points.shape == (2, 0, 4)
-    odd = _encoded(1, 1, "c")
-    odd = EncodedFrame(**{**odd.__dict__, "anchors": np.zeros((6, 7), np.float32)})
+    odd = _encoded(1, 1, "c", grid=BevGrid(0.0, 2.0, 0.0, 1.0, -3.0, 3.0, 0.5))
     with pytest.raises(ValueError, match="different encoders"):
         collate([_encoded(1, 1, "a"), odd])
     with pytest.raises(ValueError, match="at least one"):
         collate([])
+
+
+def test_anchors_from_boxes_round_trip_and_checks():
+    from gadet.models.batch import Anchors
+
+    boxes = torch.tensor([
+        [[1.0, 2.0, -1.0, 4.0, 2.0, 1.5, 0.0], [3.0, 2.0, -0.5, 4.0, 2.0, 1.5, 1.0]],
+        [[1.0, 2.0, 0.25, 4.0, 2.0, 1.5, 0.0], [3.0, 2.0, 0.0, 4.0, 2.0, 1.5, 1.0]],
+    ])
+    valid = torch.tensor([[True, False], [True, True]])
+    anchors = Anchors.from_boxes(boxes, valid)
+    assert torch.equal(anchors.dense(), boxes) and len(anchors) == 2
+    assert torch.equal(anchors.boxes(1, torch.tensor([1])), boxes[1, 1:])
+    moved = anchors.to("cpu")
+    assert torch.equal(moved.dense(), boxes) and torch.equal(moved.valid, valid)
+    shifted = boxes.clone()
+    shifted[1, 0, 0] += 1.0  # x differs between frames: not one lattice
+    with pytest.raises(ValueError, match="more than z"):
+        Anchors.from_boxes(shifted, valid)
+    with pytest.raises(ValueError, match="valid"):
+        Anchors(anchors.lattice, anchors.ground_z, valid[:, :1])
 
 
 # -- the encoder -----------------------------------------------------------------------------------
@@ -222,7 +256,8 @@ def test_encoder_empty_frame(ground):
     n_x, n_y = TINY_GRID.shape
     assert (n_x, n_y) == (50, 50)
     assert e.bev.shape == (6, 50, 50) and e.bev.dtype == np.float32 and not e.bev.any()
-    assert e.ground_height.shape == (50, 50) and np.isfinite(e.ground_height).all()
+    assert e.anchor_ground_z.shape == (len(enc.lattice.lattice_cell),)
+    assert np.isfinite(e.anchor_ground_z).all()
     assert e.anchors.shape[1] == 7 and np.isfinite(e.anchors).all()
     assert not e.anchor_valid.any()
     assert e.gt_boxes.shape == (0, 7) and e.gt_classes.shape == (0,) and e.points.shape == (0, 4)
@@ -245,9 +280,10 @@ def test_encoder_flat_ground_frame(ground):
     kept = e.anchors[e.anchor_valid]
     assert len(kept) > 0
     np.testing.assert_allclose(kept[:, 2] - kept[:, 5] / 2, GROUND_Z, atol=0.05)
-    # The ground under the points is at GROUND_Z; BEV density is set exactly where points fall.
+    # The ground under the lattice points is at GROUND_Z (filled where their cell is empty);
+    # BEV density is set exactly where points fall.
+    np.testing.assert_allclose(e.anchor_ground_z, GROUND_Z, atol=0.05)
     i, j, inside = TINY_GRID.cell_index(points)
-    np.testing.assert_allclose(e.ground_height[i[inside], j[inside]], GROUND_Z, atol=0.05)
     occupied = np.zeros(TINY_GRID.shape, bool)
     occupied[i[inside], j[inside]] = True
     assert np.array_equal(e.bev[-1] > 0, occupied)
@@ -291,10 +327,11 @@ def test_module_val_reads_every_frame_once_in_order(tmp_path):
     ids = [f for b in batches for f in b.frame_ids]
     assert ids == [f"synthetic/d0/{k:06d}" for k in range(6)]
     b = batches[0]
-    a = b.anchors.shape[1]
-    assert b.bev.shape == (2, 6, 50, 50) and b.ground_height.shape == (2, 50, 50)
-    assert b.anchors.shape == (2, a, 7) and b.anchor_valid.shape == (2, a)
-    assert b.anchor_class.shape == (2, a) and b.anchor_class.dtype == torch.int64
+    a = len(b.anchors.lattice)
+    assert b.bev.shape == (2, 6, 50, 50) and b.anchors.ground_z.shape == (2, 40 * 40)
+    assert b.anchors.dense().shape == (2, a, 7) and b.anchors.valid.shape == (2, a)
+    assert b.anchors.lattice.class_index.shape == (a,) == (3 * 40 * 40 * 2,)
+    assert b.anchors.lattice.class_index.dtype == torch.int64
     assert b.gt_boxes.shape == (2, 2, 7) and b.gt_classes.tolist() == [[0, -1], [0, -1]]
     # Frame k has 200 + 10 k ground points and 60 car points, all inside the grid.
     assert b.points.shape == (2, 270, 4)
@@ -423,6 +460,42 @@ def test_fill_nearest_is_the_surface_fill(compiled, monkeypatch):
         _jit.numba_enabled.cache_clear()
 
 
+@pytest.mark.parametrize("compiled", ["0", "1"])
+def test_nearest_heights_at_is_the_fill_at_those_cells(compiled, monkeypatch):
+    """nearest_heights_at == fill_nearest(height).reshape(-1)[cells] on both paths, ties included
+    (lattices of valid cells tie everywhere), at every cell, at a lattice's cells and at none."""
+    from gadet.geometry import _jit
+    from gadet.models.data.encoder import fill_nearest, nearest_heights_at
+
+    if compiled == "1":
+        pytest.importorskip("numba")
+    monkeypatch.setenv("GADET_NUMBA", compiled)
+    _jit.numba_enabled.cache_clear()
+    try:
+        rng = np.random.default_rng(5)
+        for invalid in _masks(rng):
+            height = rng.normal(-1.7, 0.3, invalid.shape).astype(np.float32)
+            height[invalid] = np.nan
+            ref = fill_nearest(height).reshape(-1)
+            every = np.arange(invalid.size)
+            np.testing.assert_array_equal(nearest_heights_at(height, every), ref)
+            some = rng.choice(invalid.size, size=min(7, invalid.size), replace=False)
+            np.testing.assert_array_equal(nearest_heights_at(height, some), ref[some])
+            assert nearest_heights_at(height, every[:0]).shape == (0,)
+        full = np.arange(12, dtype=np.float32).reshape(3, 4)
+        assert nearest_heights_at(full, np.array([11, 0])).tolist() == [11.0, 0.0]
+        assert np.isnan(nearest_heights_at(np.full((3, 4), np.nan, np.float32), [0, 5])).all()
+        # hand-worked, on a 3 x 4 grid with valid cells (0, 0) = 2.0 and (2, 2) = 5.0: (1, 3) is
+        # sqrt(10) from the first and sqrt(2) from the second; (1, 1) and (2, 0) are as far from
+        # both (sqrt(2), 2), and the transform takes the one in the earlier column, (0, 0)
+        hand = np.full((3, 4), np.nan, np.float32)
+        hand[0, 0], hand[2, 2] = 2.0, 5.0
+        got = nearest_heights_at(hand, np.array([1 * 4 + 3, 1 * 4 + 1, 2 * 4 + 0]))
+        assert got.tolist() == [5.0, 2.0, 2.0]
+    finally:
+        _jit.numba_enabled.cache_clear()
+
+
 def test_encode_equals_the_direct_composition():
     """encode (the filled heights handed on, one binning) == the stages called one by one with
     the ground model asked each time, on a frame with empty cells to fill."""
@@ -439,12 +512,20 @@ def test_encode_equals_the_direct_composition():
     surface = estimate_ground_surface(pts, TINY_GRID, window_m=enc.window_m)
     assert surface.valid.mean() < 0.9  # the fill has work to do
     model = GroundSurface(TINY_GRID, surface.fill(np.inf).height)
-    np.testing.assert_array_equal(e.ground_height, model.height_grid(TINY_GRID))
+    lattice_cells = enc.lattice.lattice_cell
+    assert not surface.valid.reshape(-1)[lattice_cells].all()  # some lattice cells need the fill
+    np.testing.assert_array_equal(e.anchor_ground_z,
+                                  model.height_grid(TINY_GRID).reshape(-1)[lattice_cells])
     np.testing.assert_array_equal(e.bev, bev_features(pts, TINY_GRID, model))
     a = generate_anchors(pts, TINY_GRID, model, enc.anchor_sizes)
     np.testing.assert_array_equal(e.anchors, a.boxes)
     np.testing.assert_array_equal(e.anchor_valid, a.keep)
     np.testing.assert_array_equal(e.anchor_class, a.class_index)
+    # the batch's boxes (lattice + ground in torch) are generate_anchors's, bit for bit
+    batch = collate([e])
+    np.testing.assert_array_equal(batch.anchors.dense()[0].numpy(), a.boxes)
+    kept = torch.nonzero(batch.anchors.valid[0]).flatten()
+    np.testing.assert_array_equal(batch.anchors.boxes(0, kept).numpy(), a.boxes[a.keep])
     keep = ((points[:, 0] >= -10) & (points[:, 0] < 10) & (points[:, 1] >= -10)
             & (points[:, 1] < 10) & (points[:, 2] >= -3) & (points[:, 2] < 3))
     np.testing.assert_array_equal(e.points, points[keep])

@@ -13,6 +13,7 @@ import torch
 
 from gadet.geometry.boxes import iou_bev, points_in_boxes
 from gadet.geometry.grid import BevGrid
+from gadet.models.batch import Anchors
 from gadet.models.detector import Detections, TwoStageDetector
 from gadet.models.encoder import BevEncoder
 from gadet.models.rpn import RegionProposalNetwork
@@ -99,8 +100,8 @@ def encode(pts: np.ndarray, boxes: np.ndarray) -> dict[str, torch.Tensor]:
     ).astype(np.float32)
     return {
         "bev": torch.from_numpy(bev)[None],
-        "anchors": torch.from_numpy(anchors)[None],
-        "anchor_valid": torch.ones(1, len(anchors), dtype=torch.bool),
+        "anchors": Anchors.from_boxes(torch.from_numpy(anchors)[None],
+                                      torch.ones(1, len(anchors), dtype=torch.bool)),
         "gt_boxes": torch.from_numpy(boxes)[None],
         "gt_classes": torch.zeros(1, len(boxes), dtype=torch.long),
     }
@@ -152,7 +153,7 @@ def test_overfits_one_frame_to_full_recall():
         if step % 30 == 0:
             model.eval()
             with torch.no_grad():
-                dets, _ = model(inputs["bev"], inputs["anchors"], inputs["anchor_valid"])
+                dets, _ = model(inputs["bev"], inputs["anchors"])
             recalls.append(recall_bev(boxes, dets[0]))
             if recalls[-1] >= 0.9:
                 break
@@ -168,9 +169,9 @@ def test_eval_outputs_are_typed_and_empty_scene_works():
     model = tiny_detector().eval()
     pts, boxes = toy_frame(np.random.default_rng(1), n_cars=1)
     inputs = encode(pts, boxes)
-    inputs["anchor_valid"][:] = False
+    inputs["anchors"].valid[:] = False
     with torch.no_grad():
-        dets, losses = model(inputs["bev"], inputs["anchors"], inputs["anchor_valid"])
+        dets, losses = model(inputs["bev"], inputs["anchors"])
     assert losses == {} and len(dets) == 1
     assert dets[0].boxes.shape == (0, 7) and dets[0].labels.dtype == torch.long
 
@@ -179,6 +180,6 @@ def test_training_needs_targets_and_checks_shapes():
     model = tiny_detector()
     inputs = encode(*toy_frame(np.random.default_rng(2), n_cars=1))
     with pytest.raises(ValueError, match="gt_boxes"):
-        model(inputs["bev"], inputs["anchors"], inputs["anchor_valid"])
+        model(inputs["bev"], inputs["anchors"])
     with pytest.raises(ValueError, match=r"\(B, C, X, Y\)"):
-        model(inputs["bev"][0], inputs["anchors"], inputs["anchor_valid"])
+        model(inputs["bev"][0], inputs["anchors"])

@@ -101,7 +101,7 @@ def test_graph_encodes_as_the_data_pipeline_and_detects_as_the_detector():
 
     batch = collate([ref])
     with torch.no_grad():
-        eager, _ = model.model(batch.bev, batch.anchors, batch.anchor_valid)
+        eager, _ = model.model(batch.bev, batch.anchors)
     mine = graph.detect(torch.from_numpy(pts))
     assert len(mine) > 0
     torch.testing.assert_close(mine.boxes, eager[0].boxes, rtol=0, atol=1e-5)

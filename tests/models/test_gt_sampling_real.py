@@ -114,6 +114,6 @@ def test_cropped_augmentation_encodes_as_the_encoders_crop(kitti):
             sizes.append(len(p))
         full, fused = runs
         assert sizes[1] == len(fused.points) < sizes[0]  # the crop dropped points
-        for name in ("points", "bev", "ground_height", "anchors", "anchor_valid", "gt_boxes",
+        for name in ("points", "bev", "anchor_ground_z", "anchors", "anchor_valid", "gt_boxes",
                      "gt_classes"):
             np.testing.assert_array_equal(getattr(fused, name), getattr(full, name))

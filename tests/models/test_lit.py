@@ -11,7 +11,7 @@ import numpy as np
 import torch
 
 from gadet.geometry.boxes import points_in_boxes
-from gadet.models.batch import Batch
+from gadet.models.batch import Anchors, Batch
 from gadet.models.detector import Detections
 from gadet.models.lit import GroundAwareDetector
 
@@ -87,10 +87,7 @@ def toy_batch(seed: int, n_cars: int = 3) -> Batch:
     t = torch.from_numpy
     return Batch(
         bev=t(bev)[None],
-        ground_height=torch.full((1, n, n), GROUND_Z),
-        anchors=t(anchors)[None],
-        anchor_valid=torch.ones(1, len(anchors), dtype=torch.bool),
-        anchor_class=torch.zeros(1, len(anchors), dtype=torch.long),
+        anchors=Anchors.from_boxes(t(anchors)[None], torch.ones(1, len(anchors), dtype=torch.bool)),
         gt_boxes=t(boxes_a)[None],
         gt_classes=torch.zeros(1, len(boxes_a), dtype=torch.long),
         points=t(points)[None],

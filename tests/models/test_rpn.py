@@ -5,6 +5,7 @@ import math
 import torch
 
 from gadet.models import ops
+from gadet.models.batch import Anchors
 from gadet.models.encoder import BevEncoder
 from gadet.models.rpn import (
     IGNORED,
@@ -95,8 +96,7 @@ def test_forward_losses_and_empty_scene():
     feats = enc(bev)
     props, losses = rpn(
         feats,
-        anchors,
-        valid,
+        Anchors.from_boxes(anchors, valid),
         origin_xy_m=(-4.0, -4.0),
         cell_size_m=0.8,
         gt_boxes=gt,
@@ -111,6 +111,7 @@ def test_forward_losses_and_empty_scene():
     rpn.eval()
     none_valid = torch.zeros_like(valid)
     props, losses = rpn(
-        feats.detach(), anchors, none_valid, origin_xy_m=(-4.0, -4.0), cell_size_m=0.8
+        feats.detach(), Anchors.from_boxes(anchors, none_valid), origin_xy_m=(-4.0, -4.0),
+        cell_size_m=0.8,
     )
     assert losses == {} and [len(p.scores) for p in props] == [0, 0]

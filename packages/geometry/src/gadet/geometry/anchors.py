@@ -35,11 +35,14 @@ from gadet.geometry.plane import DEFAULT_SENSOR_HEIGHT_M
 
 __all__ = [
     "AnchorSet",
+    "LatticePlan",
     "anchor_lattice",
     "footprint_counts",
     "footprint_spans",
     "generate_anchors",
+    "lattice_plan",
     "point_count_integral",
+    "point_counts",
 ]
 
 
@@ -181,8 +184,13 @@ def footprint_spans(boxes: np.ndarray, grid: BevGrid) -> tuple[np.ndarray, ...]:
     return i0, np.maximum(i1, i0), j0, np.maximum(j1, j0)
 
 
-def _cell_counts(points: np.ndarray, grid: BevGrid) -> np.ndarray:
-    """(n_x, n_y) int64: points per cell; points outside the region or z band are not counted."""
+def point_counts(points: np.ndarray, grid: BevGrid) -> np.ndarray:
+    """(n_x, n_y) int64: points per cell; points outside the region or z band are not counted.
+
+    Parameters
+    ----------
+    points : ndarray of shape (N, >=3)
+    """
     n_x, n_y = grid.shape
     i, j, _, outside = _cells(points.astype(np.float32, copy=False), grid)
     lin = i.astype(np.int64) * n_y + j
@@ -214,22 +222,84 @@ def footprint_counts(boxes: np.ndarray, table: np.ndarray, grid: BevGrid) -> np.
     return _span_counts(footprint_spans(boxes, grid), table)
 
 
-@dataclass(frozen=True)
-class _LatticePlan:
-    """Everything about a lattice that does not depend on the frame (read-only arrays)."""
+@dataclass(frozen=True, eq=False)  # compared and hashed by identity: one object per setting
+class LatticePlan:
+    """Everything about an anchor lattice that does not depend on the frame (read-only arrays).
 
-    boxes: np.ndarray  # (A, 7) float32, z = 0
-    class_index: np.ndarray  # (A,) int64
-    centre_cell: np.ndarray  # (A,) int64: flat index of the centre's cell in the grid
-    spans: tuple[np.ndarray, ...]  # footprint spans, as footprint_spans
-    lattice_cell: np.ndarray  # (Lx * Ly,) int64: the lattice points' centre cells
-    half_height: np.ndarray  # (C, 1, 1, 1) float32: h / 2 per class
-    shape: tuple[int, int, int, int]  # (C, Lx, Ly, Yaws): A in the lattice's order
-    corners: tuple[np.ndarray, ...]  # (A,) intp each: flat [i1, j1], [i0, j1], [i1, j0], [i0, j0]
+    Made once per configuration by :func:`lattice_plan`. ``A`` = classes x ``L`` x yaws, in that
+    order; ``L`` = lattice points along x times along y.
+
+    Attributes
+    ----------
+    boxes : ndarray of shape (A, 7), float32
+        The anchors with z = 0.
+    class_index : ndarray of shape (A,), int64
+    point : ndarray of shape (A,), int64
+        The lattice point (into ``L``) each anchor stands on.
+    lattice_cell : ndarray of shape (L,), int64
+        The flat grid cell of each lattice point's centre.
+    half_height : ndarray of shape (C, 1, 1, 1), float32
+        ``h / 2`` per class: an anchor's z is the ground at its point plus this.
+    shape : (C, Lx, Ly, Yaws)
+    centre_cell, spans, corners :
+        Each anchor's centre cell, its footprint's cell spans (:func:`footprint_spans`), and the
+        flat indices of their four summed-area corners ``[i1, j1], [i0, j1], [i1, j0], [i0, j0]``.
+    """
+
+    boxes: np.ndarray
+    class_index: np.ndarray
+    point: np.ndarray
+    lattice_cell: np.ndarray
+    half_height: np.ndarray
+    shape: tuple[int, int, int, int]
+    centre_cell: np.ndarray
+    spans: tuple[np.ndarray, ...]
+    corners: tuple[np.ndarray, ...]
+
+    def keep(self, cell_counts: np.ndarray, min_points: int) -> np.ndarray:
+        """(A,) bool: whether each footprint holds at least ``min_points`` of the counts.
+
+        Parameters
+        ----------
+        cell_counts : ndarray of shape (n_x, n_y), int
+            Points per grid cell.
+        min_points : int
+            0 keeps every anchor.
+        """
+        a = len(self.boxes)
+        if min_points == 0:
+            return np.ones(a, dtype=bool)
+        if numba_enabled():
+            keep = np.empty(a, dtype=bool)
+            _compiled_keep()(np.ascontiguousarray(cell_counts, dtype=np.int64), *self.corners,
+                             int(min_points), keep)
+            return keep
+        table = _flat_integral(cell_counts)
+        f11, f01, f10, f00 = self.corners
+        counts = table.take(f11)
+        counts -= table.take(f01)
+        counts -= table.take(f10)
+        counts += table.take(f00)
+        return counts >= min_points
+
+
+def lattice_plan(
+    grid: BevGrid,
+    sizes: Mapping[str, Sequence[float]],
+    *,
+    stride_m: float = 0.5,
+    yaws_rad: Sequence[float] = (0.0, np.pi / 2),
+) -> LatticePlan:
+    """The :class:`LatticePlan` of :func:`anchor_lattice`'s anchors, cached per configuration."""
+    _check_sizes(sizes)
+    return _lattice_plan(
+        grid, tuple((str(k), tuple(float(v) for v in lwh)) for k, lwh in sizes.items()),
+        float(stride_m), tuple(float(y) for y in np.asarray(yaws_rad).reshape(-1)),
+    )
 
 
 @functools.lru_cache(maxsize=8)
-def _lattice_plan(grid: BevGrid, sizes: tuple, stride_m: float, yaws: tuple) -> _LatticePlan:
+def _lattice_plan(grid: BevGrid, sizes: tuple, stride_m: float, yaws: tuple) -> LatticePlan:
     """The lattice, its centre cells and footprint spans, computed once per configuration.
 
     A training run encodes every frame on the same lattice (about 144k anchors at the default
@@ -245,16 +315,17 @@ def _lattice_plan(grid: BevGrid, sizes: tuple, stride_m: float, yaws: tuple) -> 
     spans = footprint_spans(boxes, grid)
     i0, i1, j0, j1 = spans
     row = n_y + 1  # the summed-area table's row length
-    plan = _LatticePlan(
-        boxes=boxes, class_index=class_index, centre_cell=centre_cell, spans=spans,
+    plan = LatticePlan(
+        boxes=boxes, class_index=class_index,
+        point=(np.arange(len(boxes), dtype=np.int64) // len(yaws)) % (len(xs) * len(ys)),
         lattice_cell=np.ascontiguousarray(centre_cell.reshape(shape)[0, :, :, 0].reshape(-1)),
         half_height=(np.float32(0.5) * boxes[:, 5]).reshape(shape)[:, :1, :1, :1].copy(),
-        shape=shape,
+        shape=shape, centre_cell=centre_cell, spans=spans,
         corners=tuple((a * row + b).astype(np.intp) for a, b in ((i1, j1), (i0, j1), (i1, j0),
                                                                    (i0, j0))),
     )
-    for a in (plan.boxes, plan.class_index, plan.centre_cell, *plan.spans, plan.lattice_cell,
-              plan.half_height, *plan.corners):
+    for a in (plan.boxes, plan.class_index, plan.point, plan.centre_cell, *plan.spans,
+              plan.lattice_cell, plan.half_height, *plan.corners):
         a.setflags(write=False)
     return plan
 
@@ -302,11 +373,7 @@ def generate_anchors(
     """
     if min_points < 0:
         raise ValueError(f"min_points must be >= 0, got {min_points}")
-    _check_sizes(sizes)
-    plan = _lattice_plan(
-        grid, tuple((str(k), tuple(float(v) for v in lwh)) for k, lwh in sizes.items()),
-        float(stride_m), tuple(float(y) for y in np.asarray(yaws_rad).reshape(-1)),
-    )
+    plan = lattice_plan(grid, sizes, stride_m=stride_m, yaws_rad=yaws_rad)
     if ground_height is None:
         ground_height = ground.height_grid(grid)
     heights = np.asarray(ground_height, dtype=np.float32)
@@ -325,31 +392,17 @@ def generate_anchors(
         boxes = plan.boxes.copy()
         boxes.reshape(c, lx, ly, n_yaw, 7)[..., 2] = z.reshape(1, lx, ly, 1) + plan.half_height
     class_index = plan.class_index.copy()
-    if min_points == 0:
-        keep = np.ones(len(boxes), dtype=bool)
-    else:
+    if min_points > 0:
         if cell_counts is None:
             p = np.asarray(points)
             if p.ndim != 2 or p.shape[1] < 3:
                 raise ValueError(f"points: expected shape (N, >=3), got {p.shape}")
-            cell_counts = _cell_counts(p, grid)
+            cell_counts = point_counts(p, grid)
         elif cell_counts.shape != grid.shape:
             raise ValueError(
                 f"cell_counts must have the grid's shape {grid.shape}, got {cell_counts.shape}"
             )
-        if numba_enabled():
-            keep = np.empty(len(boxes), dtype=bool)
-            _compiled_keep()(np.ascontiguousarray(cell_counts, dtype=np.int64), *plan.corners,
-                             int(min_points), keep)
-        else:
-            table = _flat_integral(cell_counts)
-            f11, f01, f10, f00 = plan.corners
-            counts = table.take(f11)
-            counts -= table.take(f01)
-            counts -= table.take(f10)
-            counts += table.take(f00)
-            keep = counts >= min_points
-    return AnchorSet(boxes=boxes, class_index=class_index, keep=keep)
+    return AnchorSet(boxes=boxes, class_index=class_index, keep=plan.keep(cell_counts, min_points))
 
 
 @functools.cache

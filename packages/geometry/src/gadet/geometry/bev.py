@@ -113,18 +113,20 @@ def bev_features_and_counts(
     n_x, n_y = grid.shape
     n_cells = n_x * n_y
     out = np.zeros((n_slices + 1, n_x, n_y), dtype=np.float32)
-    if (numba_enabled() and isinstance(ground, GroundSurface) and ground.grid == grid
-            and not np.isnan(ground.height).any()):
+    if numba_enabled() and isinstance(ground, GroundSurface) and ground.grid == grid:
         counts = np.zeros(n_cells, np.int64)
         z0, inv_q = height_codes_scale(grid)
-        _compiled_bev()(
+        unknown = _compiled_bev()(
             p, np.float32(grid.x_min_m), np.float32(grid.y_min_m),
             np.float32(1.0 / grid.cell_size_m), z0, inv_q, n_x, n_y, _N_CODES,
             np.ascontiguousarray(ground.height).reshape(-1), np.float32(slice_min_m),
             np.float32((slice_max_m - slice_min_m) / n_slices), n_slices, _DENSITY,
             out.reshape(n_slices + 1, n_cells), counts, _scratch(n_cells),
         )
-        return out, counts.reshape(n_x, n_y)
+        if unknown == 0:
+            return out, counts.reshape(n_x, n_y)
+        # a point over a cell without a height: the numpy code asks the filled surface there
+        out[:] = 0.0
     i, j, _, outside = _cells(p, grid)
     lin = i.astype(np.int64)
     lin *= n_y
@@ -187,13 +189,16 @@ def _scratch(n_cells: int) -> np.ndarray:
 
 @functools.cache
 def _compiled_bev():
-    """The numba kernel of :func:`bev_features_and_counts` on a NaN-free surface of the grid.
+    """The numba kernel of :func:`bev_features_and_counts` on a surface of the grid.
 
     One pass over the points: the cell as :func:`gadet.geometry.ground._cells` computes it (the
     same float32 operations; outside the region or band, -0.0 included, as its unsigned compare
     says), the height above the cell's surface and its slice as the numpy code computes them,
     the running maximum of the fraction (exact: the fraction of a float32 below n_slices), the
-    counts, then the density table. Compiled once per machine (numba's cache).
+    counts, then the density table. It returns how many points lie over a cell whose height is
+    NaN (none on a surface of the same points: every point's cell has a height), for which the
+    numpy code would ask the filled surface; the caller then runs that code instead. Compiled
+    once per machine (numba's cache).
     """
     import math
 
@@ -210,6 +215,7 @@ def _compiled_bev():
         bz = _bits(np.float32(n_codes))
         top = np.float32(n_slices)
         in_slices[:] = 0
+        unknown = 0
         for k in range(p.shape[0]):
             fx = (p[k, 0] - x_min) * inv
             fy = (p[k, 1] - y_min) * inv
@@ -225,6 +231,7 @@ def _compiled_bev():
             rel = rel - slice_min
             rel = rel / thickness
             if not ((rel >= 0) & (rel < top)):
+                unknown += rel != rel  # NaN: no height at this cell
                 continue
             s = np.uint64(rel)  # the floor: rel >= 0
             frac = np.float32(rel - math.floor(rel))
@@ -234,5 +241,6 @@ def _compiled_bev():
         cap = density.shape[0] - 1
         for c in range(n_cells):
             out[n_slices, c] = density[min(in_slices[c], cap)]
+        return unknown
 
     return kernel

@@ -7,8 +7,17 @@ Shape shorthand:
 - ``X, Y``: BEV cells along x and along y (:attr:`gadet.geometry.grid.BevGrid.shape`).
 - ``A``: anchors per frame. Anchors sit on a fixed BEV lattice, so every frame has the same ``A``;
   only their z and their pruning mask differ from frame to frame.
+- ``L``: points of the anchor lattice (``A`` = classes x ``L`` x yaws).
+- ``K``: anchors asked for (e.g. a frame's unpruned ones).
 - ``M``: the most GT boxes in any frame of the batch (rows past a frame's count are padding).
 - ``N``: the most points in any frame of the batch (padding as for ``M``).
+
+Why the anchors are a lattice and a height per lattice point, not ``(B, A, 7)`` boxes: six of
+the seven numbers of every anchor, and its class, are the same in every frame of a training
+run. At the default grid (``A`` = 144k) the boxes and classes were 5 MB per frame that the
+loader wrote, stacked and (with workers) sent between processes; the frame's own part is the
+ground height under each of the ``L`` = 24k lattice points (96 KB) and the pruning mask. The
+detector builds only the boxes it uses, those of the unpruned anchors (:meth:`Anchors.boxes`).
 """
 
 from __future__ import annotations
@@ -19,6 +28,117 @@ import torch
 
 
 @dataclass
+class AnchorLattice:
+    """The frame-independent part of the anchors (one per grid and anchor setting).
+
+    Attributes
+    ----------
+    boxes : FloatTensor of shape (A, 7)
+        ``[x, y, dz, l, w, h, yaw]``: an anchor's z is ``dz`` above the ground height at its
+        lattice point (``h / 2`` for anchors resting on the ground).
+    point : LongTensor of shape (A,)
+        The index (into ``L``) of the lattice point each anchor stands on.
+    class_index : LongTensor of shape (A,)
+        The class index whose size the anchor has.
+    """
+
+    boxes: torch.Tensor
+    point: torch.Tensor
+    class_index: torch.Tensor
+
+    def __post_init__(self) -> None:
+        a = self.boxes.shape[0]
+        if (self.boxes.shape != (a, 7) or self.point.shape != (a,)
+                or self.class_index.shape != (a,)):
+            raise ValueError(
+                "AnchorLattice: expected boxes (A, 7), point (A,) and class_index (A,), got "
+                f"{tuple(self.boxes.shape)}, {tuple(self.point.shape)}, "
+                f"{tuple(self.class_index.shape)}"
+            )
+
+    def __len__(self) -> int:
+        return self.boxes.shape[0]
+
+    def to(self, device: torch.device | str) -> AnchorLattice:
+        return AnchorLattice(*(getattr(self, f.name).to(device) for f in fields(self)))
+
+
+@dataclass
+class Anchors:
+    """The anchors of a batch: one lattice, and per frame the ground under it and the pruning.
+
+    Attributes
+    ----------
+    lattice : AnchorLattice
+        Shared by every frame.
+    ground_z : FloatTensor of shape (B, L)
+        The ground model's height (metres) under each lattice point, per frame.
+    valid : BoolTensor of shape (B, A)
+        True where the anchor survived the integral-image pruning.
+    """
+
+    lattice: AnchorLattice
+    ground_z: torch.Tensor
+    valid: torch.Tensor
+
+    def __post_init__(self) -> None:
+        b, a = self.valid.shape[0], len(self.lattice)
+        if self.valid.shape != (b, a) or self.ground_z.ndim != 2 or len(self.ground_z) != b:
+            raise ValueError(
+                f"Anchors: expected ground_z (B, L) and valid (B, A) for a lattice of A = {a}, "
+                f"got {tuple(self.ground_z.shape)} and {tuple(self.valid.shape)}"
+            )
+
+    @classmethod
+    def from_boxes(cls, boxes: torch.Tensor, valid: torch.Tensor,
+                   class_index: torch.Tensor | None = None) -> Anchors:
+        """Anchors from explicit boxes ``(B, A, 7)`` that differ between frames only in z.
+
+        Each anchor is its own lattice point (``L = A``, ``dz = 0``), so :meth:`boxes` gives
+        ``boxes`` back exactly. ``class_index`` defaults to 0.
+        """
+        if boxes.ndim != 3 or boxes.shape[-1] != 7:
+            raise ValueError(f"Anchors.from_boxes: need boxes (B, A, 7), got {tuple(boxes.shape)}")
+        shared = boxes[:, :, [0, 1, 3, 4, 5, 6]]
+        if not bool((shared == shared[:1]).all()):
+            raise ValueError("Anchors.from_boxes: the frames' anchors differ in more than z")
+        a = boxes.shape[1]
+        lattice_boxes = boxes[0].clone() if len(boxes) else boxes.new_zeros(a, 7)
+        lattice_boxes[:, 2] = 0.0
+        if class_index is None:
+            class_index = torch.zeros(a, dtype=torch.long, device=boxes.device)
+        lattice = AnchorLattice(lattice_boxes, torch.arange(a, device=boxes.device), class_index)
+        return cls(lattice, boxes[:, :, 2].clone(), valid)
+
+    def __len__(self) -> int:
+        return self.valid.shape[0]
+
+    def boxes(self, b: int, index: torch.Tensor | None = None) -> torch.Tensor:
+        """Anchor boxes ``[x, y, z, l, w, h, yaw]`` of frame ``b``: (K, 7), or (A, 7) for all.
+
+        Parameters
+        ----------
+        b : int
+            The frame.
+        index : LongTensor of shape (K,), optional
+            The anchors wanted, e.g. ``torch.nonzero(anchors.valid[b]).flatten()``.
+        """
+        lat = self.lattice
+        boxes = lat.boxes.clone() if index is None else lat.boxes[index]
+        point = lat.point if index is None else lat.point[index]
+        boxes[:, 2] += self.ground_z[b, point]
+        return boxes
+
+    def dense(self) -> torch.Tensor:
+        """Every frame's boxes, (B, A, 7) (a full copy: prefer :meth:`boxes` of the ones used)."""
+        return torch.stack([self.boxes(b) for b in range(len(self))]) if len(self) else (
+            self.lattice.boxes.new_zeros(0, len(self.lattice), 7))
+
+    def to(self, device: torch.device | str) -> Anchors:
+        return Anchors(self.lattice.to(device), self.ground_z.to(device), self.valid.to(device))
+
+
+@dataclass
 class Batch:
     """A collated batch of encoded frames.
 
@@ -26,14 +146,8 @@ class Batch:
     ----------
     bev : FloatTensor of shape (B, C, X, Y)
         BEV features: height slices measured from the ground model, then density.
-    ground_height : FloatTensor of shape (B, X, Y)
-        The ground model's height per cell in metres (the filled ground surface, or the plane).
-    anchors : FloatTensor of shape (B, A, 7)
-        Anchor boxes ``[x, y, z, l, w, h, yaw]`` with z from the ground model.
-    anchor_valid : BoolTensor of shape (B, A)
-        True where the anchor survived the integral-image pruning.
-    anchor_class : LongTensor of shape (B, A)
-        The class index whose size the anchor has.
+    anchors : Anchors
+        The anchor lattice, z from the ground model at each lattice point, and the pruning.
     gt_boxes : FloatTensor of shape (B, M, 7)
         Ground-truth boxes; padding rows are zero.
     gt_classes : LongTensor of shape (B, M)
@@ -47,10 +161,7 @@ class Batch:
     """
 
     bev: torch.Tensor
-    ground_height: torch.Tensor
-    anchors: torch.Tensor
-    anchor_valid: torch.Tensor
-    anchor_class: torch.Tensor
+    anchors: Anchors
     gt_boxes: torch.Tensor
     gt_classes: torch.Tensor
     points: torch.Tensor
@@ -62,7 +173,7 @@ class Batch:
         moved = {}
         for f in fields(self):
             v = getattr(self, f.name)
-            moved[f.name] = v.to(device) if isinstance(v, torch.Tensor) else v
+            moved[f.name] = v.to(device) if isinstance(v, (torch.Tensor, Anchors)) else v
         return Batch(**moved)
 
     def __len__(self) -> int:

@@ -18,6 +18,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from gadet.models.batch import Anchors
 from gadet.models.encoder import BevEncoder
 from gadet.models.rpn import RegionProposalNetwork
 from gadet.models.second_stage import RoiHeads
@@ -88,8 +89,7 @@ class TwoStageDetector(nn.Module):
     def forward(
         self,
         bev: torch.Tensor,
-        anchors: torch.Tensor,
-        anchor_valid: torch.Tensor,
+        anchors: Anchors,
         *,
         gt_boxes: torch.Tensor | None = None,
         gt_classes: torch.Tensor | None = None,
@@ -100,8 +100,8 @@ class TwoStageDetector(nn.Module):
         Parameters
         ----------
         bev : Tensor of shape (B, C, X, Y)
-        anchors : Tensor of shape (B, A, 7)
-        anchor_valid : BoolTensor of shape (B, A)
+        anchors : Anchors
+            The batch's anchors (:class:`gadet.models.batch.Anchors`, e.g. ``batch.anchors``).
         gt_boxes : Tensor of shape (B, M, 7), optional
             Needed in training.
         gt_classes : LongTensor of shape (B, M), optional
@@ -114,17 +114,16 @@ class TwoStageDetector(nn.Module):
         detections : list of Detections, length B (empty in training)
         losses : dict of str to scalar Tensor (empty in eval mode)
         """
-        if bev.ndim != 4 or anchors.ndim != 3 or anchors.shape[-1] != 7:
+        if bev.ndim != 4 or not isinstance(anchors, Anchors) or len(anchors) != len(bev):
             raise ValueError(
-                f"TwoStageDetector: need bev (B, C, X, Y) and anchors (B, A, 7), got "
-                f"{tuple(bev.shape)} and {tuple(anchors.shape)}"
+                f"TwoStageDetector: need bev (B, C, X, Y) and the Anchors of its B frames, got "
+                f"bev {tuple(bev.shape)} and {type(anchors).__name__} of "
+                f"{len(anchors) if isinstance(anchors, Anchors) else '?'} frames"
             )
         geometry = {"origin_xy_m": self.origin_xy_m, "cell_size_m": self.feature_cell_m}
         targets = {"gt_boxes": gt_boxes, "gt_classes": gt_classes, "generator": generator}
         features = self.encoder(bev)
-        proposals, proposal_losses = self.rpn(
-            features, anchors, anchor_valid, **geometry, **targets
-        )
+        proposals, proposal_losses = self.rpn(features, anchors, **geometry, **targets)
         raw, detector_losses = self.roi_heads(features, proposals, **geometry, **targets)
         detections = [Detections(boxes=b, scores=s, labels=c) for b, s, c in raw]
         return detections, {**proposal_losses, **detector_losses}

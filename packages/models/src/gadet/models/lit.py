@@ -212,7 +212,7 @@ class GroundAwareDetector(L.LightningModule):
 
     def forward(self, batch: Batch) -> list[Detections]:
         """Detections of every frame of a batch (eval mode)."""
-        detections, _ = self.model(batch.bev, batch.anchors, batch.anchor_valid)
+        detections, _ = self.model(batch.bev, batch.anchors)
         return detections
 
     def transfer_batch_to_device(
@@ -228,7 +228,6 @@ class GroundAwareDetector(L.LightningModule):
         _, losses = self.model(
             batch.bev,
             batch.anchors,
-            batch.anchor_valid,
             gt_boxes=batch.gt_boxes,
             gt_classes=batch.gt_classes,
             generator=self._generator(),

@@ -27,6 +27,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from gadet.models import ops
+from gadet.models.batch import Anchors
 
 #: Anchors scored at once from which the crops are split across the intra-op threads.
 _PARALLEL_CROPS = 2048
@@ -294,8 +295,7 @@ class RegionProposalNetwork(nn.Module):
     def forward(
         self,
         features: torch.Tensor,
-        anchors: torch.Tensor,
-        anchor_valid: torch.Tensor,
+        anchors: Anchors,
         *,
         origin_xy_m: tuple[float, float],
         cell_size_m: float,
@@ -309,8 +309,8 @@ class RegionProposalNetwork(nn.Module):
         ----------
         features : Tensor of shape (B, C, X', Y')
             The feature map (channels_last).
-        anchors : Tensor of shape (B, A, 7)
-        anchor_valid : BoolTensor of shape (B, A)
+        anchors : Anchors
+            The batch's anchors; only the unpruned ones (``anchors.valid``) are scored.
         origin_xy_m, cell_size_m :
             Where the feature map lies (see :func:`gadet.models.ops.crop_bev`).
         gt_boxes : Tensor of shape (B, M, 7), optional
@@ -336,8 +336,8 @@ class RegionProposalNetwork(nn.Module):
         obj_logits, obj_targets, reg_pred, reg_target = [], [], [], []
         for b in range(features.shape[0]):
             fmap = features[b : b + 1]
-            idx = torch.nonzero(anchor_valid[b]).flatten()
-            anchors_aa = ops.boxes_to_axis_aligned(anchors[b, idx])
+            idx = torch.nonzero(anchors.valid[b]).flatten()
+            anchors_aa = ops.boxes_to_axis_aligned(anchors.boxes(b, idx))
             grad_off = torch.no_grad() if training else contextlib.nullcontext()
             with grad_off:
                 logits, deltas = self.score(fmap, anchors_aa, **geometry)

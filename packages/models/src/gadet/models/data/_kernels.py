@@ -265,6 +265,55 @@ def fill_nearest_heights(height, invalid, ft0, out):
 
 
 @_njit
+def nearest_heights_at(height, invalid, cells, ft0, out):
+    """``out[q] = fill_nearest(height).reshape(-1)[cells[q]]`` for sorted ``cells``: the
+    nearest valid cell's height at a few cells (the anchor lattice's), without filling the grid.
+
+    :func:`fill_nearest_heights` restricted to the rows and columns asked for: the column pass,
+    then, on each row that holds a cell asked for, the row's lower envelope and the walk, which
+    stops only at those cells. The walk's step at column ``x`` (move on while the next site is
+    strictly nearer at ``x``) holds at every larger ``x`` once it holds, so walking straight to
+    the next cell asked for ends on the site the full walk ends on. The same cells as the
+    transform, ties included (tests/models/test_data.py).
+
+    Parameters
+    ----------
+    height : ndarray of shape (n0, n1), float32
+        NaN where invalid; at least one cell valid.
+    invalid : ndarray of shape (n0, n1), bool
+        ``isnan(height)``.
+    cells : ndarray of shape (Q,), int64
+        Flat (row-major) indices of the cells asked for, in ascending order.
+    ft0 : ndarray of shape (n0, n1), int32
+        Scratch: the column pass.
+    out : ndarray of shape (Q,), float32
+        Output.
+    """
+    n0, n1 = invalid.shape
+    _column_pass(invalid, ft0)
+    g = np.empty(n1, np.int32)
+    a = np.empty(n1, np.int64)
+    q = 0
+    n_q = cells.shape[0]
+    while q < n_q:
+        i = cells[q] // n1
+        rows = ft0[i]
+        top = _envelope(rows, i, g, a)
+        m = 0
+        k = np.int64(g[0])
+        while q < n_q and cells[q] // n1 == i:
+            two_x = 2 * np.int64(cells[q] - i * n1)
+            while m < top:
+                k_next = np.int64(g[m + 1])
+                if a[m + 1] - a[m] >= two_x * (k_next - k):
+                    break
+                m += 1
+                k = k_next
+            out[q] = height[rows[k], k]
+            q += 1
+
+
+@_njit
 def fill_from_features_within(height, ft0, ft1, k2, out):
     """``out[i, j] = height[ft0[i, j], ft1[i, j]]`` where that cell lies within ``sqrt(k2)``
     cells (squared Euclidean distance ``<= k2``, float64 as in ``fill_within``), else NaN."""

@@ -10,19 +10,25 @@ Shape shorthand (as in :mod:`gadet.models.batch`):
 - ``A``: anchors per frame (fixed by the grid, the sizes, the stride and the yaws).
 - ``M``: GT boxes of the frame; ``N``: points of the frame inside the grid.
 
+- ``L``: points of the anchor lattice (``A`` = classes x ``L`` x yaws).
+
 The encoder does NOT compute RPN or second-stage targets: the detector assigns them in torch from
-``anchors`` and ``gt_boxes`` (so that the IoU thresholds and the mini-batch sampling are model
+the anchors and ``gt_boxes`` (so that the IoU thresholds and the mini-batch sampling are model
 settings, and targets can be recomputed on the device).
 
-Speed (issue 5, bench/bench_loader.py): the surface is filled once per frame (one feature
-transform, no distances) and its heights are handed on rather than asked for again; the points
-are binned once for the BEV and the anchor pruning; rows are cropped with ``np.compress``; and no
-array is copied that the frame does not need. Outputs are the same as the direct computation,
-bit for bit.
+Speed (issue 5, bench/bench_loader.py): the anchors are the frame-independent lattice (made once
+per setting, shared by every frame) and, per frame, the ground height under each lattice point
+and the pruning mask (see :mod:`gadet.models.batch`); the surface is not filled: only the
+lattice points need heights in empty cells, and :func:`nearest_heights_at` finds the filled
+surface's value there without filling the grid; the points are binned once for the BEV and the
+anchor pruning; rows are cropped with ``np.compress``; and no array is copied that the frame
+does not need. The anchors, BEV and pruning are the same as the direct computation (the filled
+surface, :func:`gadet.geometry.anchors.generate_anchors`), bit for bit.
 """
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Literal
@@ -32,10 +38,14 @@ import torch
 from scipy import ndimage
 
 from gadet.geometry._jit import numba_enabled
+from gadet.geometry.anchors import LatticePlan, lattice_plan, point_counts
 from gadet.geometry.grid import BevGrid
-from gadet.models.batch import Batch
+from gadet.models.batch import AnchorLattice, Anchors, Batch
 
-__all__ = ["EncodedFrame", "FrameEncoder", "collate", "IGNORED_CLASS", "DROPPED_CLASSES"]
+__all__ = [
+    "EncodedFrame", "FrameEncoder", "collate", "nearest_heights_at", "IGNORED_CLASS",
+    "DROPPED_CLASSES",
+]
 
 GroundKind = Literal["surface", "plane"]
 
@@ -56,14 +66,14 @@ class EncodedFrame:
     ----------
     bev : ndarray of shape (C, X, Y), float32
         Height slices above the ground model (normalised to [0, 1]), then density.
-    ground_height : ndarray of shape (X, Y), float32
-        Ground height per cell in metres, finite everywhere (see :class:`FrameEncoder`).
-    anchors : ndarray of shape (A, 7), float32
-        ``[x, y, z, l, w, h, yaw]`` with ``z`` = ground height at the centre + ``h / 2``.
+    lattice : LatticePlan
+        The anchor lattice (:func:`gadet.geometry.anchors.lattice_plan`), shared by every frame
+        of an encoder.
+    anchor_ground_z : ndarray of shape (L,), float32
+        The ground height under each lattice point, metres: the filled surface's (or the
+        plane's) height at the point's cell, finite everywhere (see :class:`FrameEncoder`).
     anchor_valid : ndarray of shape (A,), bool
         Whether the anchor's BEV footprint holds at least ``min_points`` points.
-    anchor_class : ndarray of shape (A,), int64
-        Index into ``classes`` of the size the anchor has.
     gt_boxes : ndarray of shape (M, 7), float32
         GT boxes whose centre lies inside the grid (DontCare removed).
     gt_classes : ndarray of shape (M,), int64
@@ -75,14 +85,29 @@ class EncodedFrame:
     """
 
     bev: np.ndarray
-    ground_height: np.ndarray
-    anchors: np.ndarray
+    lattice: LatticePlan
+    anchor_ground_z: np.ndarray
     anchor_valid: np.ndarray
-    anchor_class: np.ndarray
     gt_boxes: np.ndarray
     gt_classes: np.ndarray
     points: np.ndarray
     frame_id: str = ""
+
+    @property
+    def anchors(self) -> np.ndarray:
+        """(A, 7) float32 boxes ``[x, y, z, l, w, h, yaw]``, ``z`` = ground height + ``h / 2``
+        (a new array: the batch never holds these, see :meth:`gadet.models.batch.Anchors.boxes`)."""
+        plan = self.lattice
+        c, lx, ly, n_yaw = plan.shape
+        boxes = plan.boxes.copy()
+        boxes.reshape(c, lx, ly, n_yaw, 7)[..., 2] = (
+            self.anchor_ground_z.reshape(1, lx, ly, 1) + plan.half_height)
+        return boxes
+
+    @property
+    def anchor_class(self) -> np.ndarray:
+        """(A,) int64: index into ``classes`` of the size each anchor has (read-only)."""
+        return self.lattice.class_index
 
 
 class FrameEncoder:
@@ -121,9 +146,9 @@ class FrameEncoder:
 
     Notes
     -----
-    Where the ground model has no height (cells out of reach of the fill, an empty frame) the
-    encoder uses the median ground height of the frame, or ``DEFAULT_GROUND_Z_M`` when there is
-    none, so that ``ground_height`` and the anchors' z are always finite.
+    A lattice point whose cell has no ground height takes that of the nearest cell that has one
+    (the fill of DESIGN.md's step 4, unbounded); in a frame with no height at all it takes
+    ``DEFAULT_GROUND_Z_M``, so that the anchors' z is always finite.
     """
 
     def __init__(
@@ -189,6 +214,11 @@ class FrameEncoder:
     def n_channels(self) -> int:
         """``C``: BEV channels (height slices + density)."""
         return self.n_slices + 1
+
+    @property
+    def lattice(self) -> LatticePlan:
+        """The anchor lattice of every frame (made once per setting)."""
+        return lattice_plan(self.grid, self.anchor_sizes, stride_m=self.anchor_stride_m)
 
     def crop_points(self, points: np.ndarray) -> np.ndarray:
         """The points inside the grid: ``(N', 4)`` float32, order kept.
@@ -316,10 +346,10 @@ class FrameEncoder:
         fit = cropped and points.dtype == np.float32 and points.flags.c_contiguous
         pts = points if fit else self.crop_points(points)
         gt_boxes, gt_classes = self.filter_gt(boxes, names)
-        own = ground is None
-        model = self.ground_model(pts, rng=rng) if own else ground
-        return self.encode_cropped(pts, gt_boxes, gt_classes, model, frame_id=frame_id,
-                                   own_model=own)
+        # the surface unfilled: every point's cell has a height, and the lattice points' come
+        # from nearest_heights_at (the filled surface's values, without the fill)
+        model = self.ground_model(pts, rng=rng, filled=False) if ground is None else ground
+        return self.encode_cropped(pts, gt_boxes, gt_classes, model, frame_id=frame_id)
 
     def encode_cropped(
         self,
@@ -329,7 +359,6 @@ class FrameEncoder:
         model,
         *,
         frame_id: str = "",
-        own_model: bool = False,
     ) -> EncodedFrame:
         """The rest of :meth:`encode`, after the crop, the GT filter and the ground model.
 
@@ -340,68 +369,46 @@ class FrameEncoder:
         gt_boxes, gt_classes : ndarray of shape (M, 7) and (M,)
             :meth:`filter_gt` of the frame.
         model : GroundModel
-            The frame's ground model (:meth:`ground_model` of ``pts``, or the caller's).
-        own_model : bool
-            True when ``model`` was made by :meth:`ground_model` for this call only: its
-            filled heights then become ``ground_height`` without a copy.
+            The frame's ground model (:meth:`ground_model` of ``pts``, filled or not, or the
+            caller's).
         """
-        from gadet.geometry.anchors import generate_anchors
         from gadet.geometry.bev import bev_features_and_counts
 
-        height = self._height_grid(model, own_model)
-        finite = _all_finite_or_mask(height)
-        fallback = None
-        if finite is not True:
-            fallback = _fallback_height(height, finite)
-            height = np.where(finite, height, np.float32(fallback)).astype(np.float32)
+        plan = self.lattice
         bev, counts = bev_features_and_counts(
             pts, self.grid, model, slice_min_m=self.slice_min_m, slice_max_m=self.slice_max_m,
             n_slices=self.n_slices,
         )
-        if self.prune == "all":
-            counted, cell_counts = pts, counts
-        else:
-            counted, cell_counts = pts[~model.is_ground(pts)], None
-        anchor_set = generate_anchors(
-            counted, self.grid, model, self.anchor_sizes, stride_m=self.anchor_stride_m,
-            min_points=self.min_points, ground_height=self._model_heights(model, own_model),
-            cell_counts=cell_counts,
-        )
-        anchors = np.asarray(anchor_set.boxes, dtype=np.float32)  # a fresh array already
-        bad_z = ~np.isfinite(anchors[:, 2])
-        if bad_z.any():
-            if fallback is None:
-                fallback = _fallback_height(height, np.isfinite(height))
-            anchors[bad_z, 2] = fallback + anchors[bad_z, 5] / 2.0
+        if self.prune == "non_ground" and self.min_points > 0:
+            counts = point_counts(pts[~model.is_ground(pts)], self.grid)
         return EncodedFrame(
             bev=np.ascontiguousarray(bev, dtype=np.float32),
-            ground_height=height,
-            anchors=anchors,
-            anchor_valid=np.asarray(anchor_set.keep, dtype=bool),
-            anchor_class=np.asarray(anchor_set.class_index, dtype=np.int64),
+            lattice=plan,
+            anchor_ground_z=self.lattice_ground(model),
+            anchor_valid=plan.keep(counts, self.min_points),
             gt_boxes=gt_boxes,
             gt_classes=gt_classes,
             points=pts,
             frame_id=frame_id,
         )
 
-    def _model_heights(self, model, own_model: bool) -> np.ndarray | None:
-        """The filled heights of a surface made by :meth:`ground_model` (read-only), else None.
+    def lattice_ground(self, model) -> np.ndarray:
+        """(L,) float32: the ground height under each lattice point (see the class's Notes).
 
-        Such a surface is filled everywhere, so its ``height_grid`` would be a copy of them.
+        The model's height at the point's cell, or, where it has none, the nearest cell's that
+        has one: the value of the filled surface (:func:`fill_nearest`) there, found by
+        :func:`nearest_heights_at` without filling the grid.
         """
         from gadet.geometry.ground import GroundSurface
 
-        if own_model and isinstance(model, GroundSurface) and model.grid == self.grid:
-            return model.height
-        return None
-
-    def _height_grid(self, model, own_model: bool) -> np.ndarray:
-        """``model.height_grid(grid)`` as float32, without a copy for the encoder's own surface."""
-        own = self._model_heights(model, own_model)
-        if own is not None and not np.isnan(own).any():
-            return own
-        return np.asarray(model.height_grid(self.grid), dtype=np.float32)
+        if isinstance(model, GroundSurface) and model.grid == self.grid:
+            heights = model.height  # no copy
+        else:
+            heights = np.asarray(model.height_grid(self.grid), dtype=np.float32)
+        z = nearest_heights_at(heights, self.lattice.lattice_cell)
+        if np.isnan(z[:1]).any():  # NaN at one point means no height anywhere
+            z = np.full(len(z), DEFAULT_GROUND_Z_M, np.float32)
+        return z
 
 
 def fill_nearest(height: np.ndarray) -> np.ndarray:
@@ -437,6 +444,47 @@ def fill_nearest(height: np.ndarray) -> np.ndarray:
     lin = ii * height.shape[1]
     lin += jj
     return height.reshape(-1).take(lin).astype(np.float32, copy=False)
+
+
+def nearest_heights_at(height: np.ndarray, cells: np.ndarray) -> np.ndarray:
+    """``fill_nearest(height).reshape(-1)[cells]``, without filling the whole grid.
+
+    Where numba is installed this is the compiled transform's column pass, then its row pass on
+    the rows asked for only, its walk stopping only at the cells asked for
+    (:func:`gadet.models.data._kernels.nearest_heights_at`: the same cells, ties included). For
+    the anchor lattice (24k of 150k cells, on 200 of 500 rows at 0.2 m) it replaces the fill,
+    the encoder's most expensive step.
+
+    Parameters
+    ----------
+    height : ndarray of shape (n_x, n_y), float32
+        NaN where unknown.
+    cells : ndarray of shape (Q,), int64
+        Flat (row-major) cell indices.
+
+    Returns
+    -------
+    ndarray of shape (Q,), float32
+        NaN everywhere when ``height`` has no finite cell.
+    """
+    cells = np.asarray(cells, dtype=np.int64)
+    invalid = np.isnan(height)
+    if not invalid.any():
+        return height.reshape(-1).take(cells).astype(np.float32, copy=False)
+    if invalid.all():
+        return np.full(len(cells), np.nan, np.float32)
+    if numba_enabled() and height.dtype == np.float32:
+        from gadet.models.data import _kernels  # imports numba
+
+        ascending = len(cells) < 2 or bool((cells[1:] >= cells[:-1]).all())
+        order = None if ascending else np.argsort(cells, kind="stable")
+        out = np.empty(len(cells), np.float32)
+        _kernels.nearest_heights_at(height, invalid, cells if ascending else cells[order],
+                                    np.empty(height.shape, np.int32), out)
+        if not ascending:
+            out[order] = out.copy()
+        return out
+    return fill_nearest(height).reshape(-1).take(cells)
 
 
 def _nearest_valid(invalid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -496,19 +544,6 @@ def fill_within(height: np.ndarray, k_cells: float) -> np.ndarray:
     return out
 
 
-def _all_finite_or_mask(height: np.ndarray):
-    """True when every height is finite (one reduction), else the (n_x, n_y) finite mask."""
-    with np.errstate(invalid="ignore", over="ignore"):
-        if np.isfinite(np.add.reduce(height, axis=None, dtype=np.float64)):
-            return True
-    return np.isfinite(height)
-
-
-def _fallback_height(height: np.ndarray, finite: np.ndarray) -> float:
-    """The median finite height, or ``DEFAULT_GROUND_Z_M`` when there is none."""
-    return float(np.median(height[finite])) if finite.any() else DEFAULT_GROUND_Z_M
-
-
 @dataclass(frozen=True)
 class _FlatGround:
     """A horizontal ground at one height: the plane model of a frame with too few points."""
@@ -530,7 +565,8 @@ def collate(frames: Sequence[EncodedFrame]) -> Batch:
 
     GT boxes are padded to ``M`` = the most boxes in any frame (zero rows, class ``-1``) and
     points to ``N`` = the most points (zero rows, ``points_valid`` False). ``M`` and ``N`` may be
-    0 when every frame is empty.
+    0 when every frame is empty. The anchor lattice is not copied: every batch of an encoder
+    holds the same :class:`~gadet.models.batch.AnchorLattice` tensors.
 
     Parameters
     ----------
@@ -543,13 +579,14 @@ def collate(frames: Sequence[EncodedFrame]) -> Batch:
     """
     if len(frames) == 0:
         raise ValueError("collate: expected at least one EncodedFrame, got none")
-    a0 = frames[0].anchors.shape
+    lattice = frames[0].lattice
     b0 = frames[0].bev.shape
     for f in frames[1:]:
-        if f.anchors.shape != a0 or f.bev.shape != b0:
+        if f.lattice is not lattice or f.bev.shape != b0:
             raise ValueError(
-                f"collate: frame {f.frame_id} has anchors {f.anchors.shape} and bev {f.bev.shape}, "
-                f"but frame {frames[0].frame_id} has {a0} and {b0} (different encoders?)"
+                f"collate: frame {f.frame_id} has {len(f.lattice.boxes)} anchors and bev "
+                f"{f.bev.shape}, but frame {frames[0].frame_id} has {len(lattice.boxes)} and "
+                f"{b0} (different encoders?)"
             )
     b = len(frames)
     m = max(len(f.gt_boxes) for f in frames)
@@ -564,15 +601,34 @@ def collate(frames: Sequence[EncodedFrame]) -> Batch:
         points[k, : len(f.points)] = f.points
         points[k, len(f.points) :] = 0.0
         points_valid[k, : len(f.points)] = True
+    anchors = Anchors(
+        lattice=_torch_lattice(lattice),
+        ground_z=torch.from_numpy(np.stack([f.anchor_ground_z for f in frames])),
+        valid=torch.from_numpy(np.stack([f.anchor_valid for f in frames])),
+    )
     return Batch(
         bev=torch.from_numpy(np.stack([f.bev for f in frames])),
-        ground_height=torch.from_numpy(np.stack([f.ground_height for f in frames])),
-        anchors=torch.from_numpy(np.stack([f.anchors for f in frames])),
-        anchor_valid=torch.from_numpy(np.stack([f.anchor_valid for f in frames])),
-        anchor_class=torch.from_numpy(np.stack([f.anchor_class for f in frames])),
+        anchors=anchors,
         gt_boxes=torch.from_numpy(gt_boxes),
         gt_classes=torch.from_numpy(gt_classes),
         points=torch.from_numpy(points),
         points_valid=torch.from_numpy(points_valid),
         frame_ids=[f.frame_id for f in frames],
+    )
+
+
+@functools.lru_cache(maxsize=8)
+def _torch_lattice(plan: LatticePlan) -> AnchorLattice:
+    """The batch's lattice tensors of a plan, made once (plans compare by identity).
+
+    The boxes' z column holds ``h / 2``, each anchor's height above the ground at its point, in
+    float32 as :func:`gadet.geometry.anchors.generate_anchors` adds it, so that
+    :meth:`~gadet.models.batch.Anchors.boxes` gives its boxes bit for bit.
+    """
+    boxes = plan.boxes.copy()
+    boxes[:, 2] = np.float32(0.5) * boxes[:, 5]
+    return AnchorLattice(
+        boxes=torch.from_numpy(boxes),
+        point=torch.from_numpy(plan.point.copy()),
+        class_index=torch.from_numpy(plan.class_index.copy()),
     )
