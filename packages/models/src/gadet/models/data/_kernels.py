@@ -62,6 +62,34 @@ def _column_pass(invalid, ft0):
 
 
 @_njit
+def _column_pass_rows(invalid, need, ft0):
+    """:func:`_column_pass` written only on the rows where ``need`` is True (the others of
+    ``ft0`` are left as they are): the same sweeps, a fraction of the writes."""
+    n0, n1 = invalid.shape
+    last = np.full(n1, -1, np.int32)
+    for i in range(n0):
+        row = invalid[i]
+        here = np.int32(i)
+        for j in range(n1):
+            last[j] = last[j] if row[j] else here
+        if need[i]:
+            ft0[i] = last
+    last[:] = -1
+    for i in range(n0 - 1, -1, -1):
+        row = invalid[i]
+        here = np.int32(i)
+        for j in range(n1):
+            last[j] = last[j] if row[j] else here
+        if need[i]:
+            out = ft0[i]
+            for j in range(n1):
+                before = out[j]
+                after = last[j]
+                take_after = (before < 0) | ((after >= 0) & (here - before > after - here))
+                out[j] = after if take_after else before
+
+
+@_njit
 def _envelope(rows, i, g, a):
     """The lower envelope of row ``i``'s sites (:func:`_row_pass`): their columns into
     ``g[: top + 1]`` and their ``A = d^2 + j^2`` into ``a``; returns ``top`` (-1: no site)."""
@@ -269,12 +297,13 @@ def nearest_heights_at(height, invalid, cells, ft0, out):
     """``out[q] = fill_nearest(height).reshape(-1)[cells[q]]`` for sorted ``cells``: the
     nearest valid cell's height at a few cells (the anchor lattice's), without filling the grid.
 
-    :func:`fill_nearest_heights` restricted to the rows and columns asked for: the column pass,
-    then, on each row that holds a cell asked for, the row's lower envelope and the walk, which
-    stops only at those cells. The walk's step at column ``x`` (move on while the next site is
-    strictly nearer at ``x``) holds at every larger ``x`` once it holds, so walking straight to
-    the next cell asked for ends on the site the full walk ends on. The same cells as the
-    transform, ties included (tests/models/test_data.py).
+    :func:`fill_nearest_heights` restricted to the rows and columns asked for: the column pass
+    (written on those rows only, :func:`_column_pass_rows`), then, on each row that holds a cell
+    asked for, the row's lower envelope and the walk, which stops only at those cells. The
+    walk's step at column ``x`` (move on while the next site is strictly nearer at ``x``) holds
+    at every larger ``x`` once it holds, so walking straight to the next cell asked for ends on
+    the site the full walk ends on. The same cells as the transform, ties included
+    (tests/models/test_data.py).
 
     Parameters
     ----------
@@ -285,12 +314,15 @@ def nearest_heights_at(height, invalid, cells, ft0, out):
     cells : ndarray of shape (Q,), int64
         Flat (row-major) indices of the cells asked for, in ascending order.
     ft0 : ndarray of shape (n0, n1), int32
-        Scratch: the column pass.
+        Scratch: the column pass (only the rows asked for are written).
     out : ndarray of shape (Q,), float32
         Output.
     """
     n0, n1 = invalid.shape
-    _column_pass(invalid, ft0)
+    need = np.zeros(n0, np.bool_)
+    for q in range(cells.shape[0]):
+        need[cells[q] // n1] = True
+    _column_pass_rows(invalid, need, ft0)
     g = np.empty(n1, np.int32)
     a = np.empty(n1, np.int64)
     q = 0

@@ -215,7 +215,7 @@ class FrameEncoder:
         """``C``: BEV channels (height slices + density)."""
         return self.n_slices + 1
 
-    @property
+    @functools.cached_property
     def lattice(self) -> LatticePlan:
         """The anchor lattice of every frame (made once per setting)."""
         return lattice_plan(self.grid, self.anchor_sizes, stride_m=self.anchor_stride_m)
