@@ -794,7 +794,10 @@ def sample_ground_truth(
         n_added = sum(len(x) for x in objects)
         out_points = np.empty((n_kept + n_added, p.shape[1]), np.float32)
         if p.dtype == np.float32:
-            np.compress(~remove, p, axis=0, out=out_points[:n_kept])
+            # take with mode="clip" (the indices are in range) writes into ``out`` directly;
+            # compress or take with out= and the default mode="raise" go through a buffer,
+            # 2.4x slower (0.9 against 0.38 ms for a 120k-point sweep)
+            np.take(p, np.flatnonzero(~remove), axis=0, out=out_points[:n_kept], mode="clip")
         else:
             out_points[:n_kept] = np.compress(~remove, p, axis=0)
         at = n_kept

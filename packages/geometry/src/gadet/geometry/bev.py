@@ -154,7 +154,7 @@ def bev_features_and_counts(
 
     in_slices = np.bincount(lin, minlength=n_cells)
     np.minimum(in_slices, _DENSITY_CAP, out=in_slices)
-    np.take(_DENSITY, in_slices, out=out[n_slices].reshape(-1))
+    np.take(_DENSITY, in_slices, out=out[n_slices].reshape(-1), mode="clip")  # in range: unbuffered
     return out, counts.reshape(n_x, n_y)
 
 

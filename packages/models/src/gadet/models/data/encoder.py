@@ -271,9 +271,11 @@ class FrameEncoder:
         rng : numpy.random.Generator, optional
             For the RANSAC plane; ``default_rng(seed)`` when not given.
         filled : bool
-            Surface only: fill every empty cell (for anchors and slices), or keep the surface
-            valid only where ground was seen (for GT sampling, which pastes objects only onto
-            observed free ground).
+            Surface only: fill every empty cell from its nearest valid one (a surface to look
+            at, or to hand to other code), or keep the surface valid only where ground was seen
+            (what :meth:`encode` uses, since the slices and the pruning read only cells that hold
+            points and :meth:`lattice_ground` fills the lattice points itself; and GT sampling,
+            which pastes objects only onto observed free ground).
         """
         if self.ground == "surface":
             from gadet.geometry.ground import GroundSurface, estimate_ground_surface
