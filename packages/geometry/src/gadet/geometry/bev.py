@@ -233,8 +233,11 @@ def _compiled_bev():
             if not ((rel >= 0) & (rel < top)):
                 unknown += rel != rel  # NaN: no height at this cell
                 continue
-            s = np.uint64(rel)  # the floor: rel >= 0
-            frac = np.float32(rel - math.floor(rel))
+            # the floor (rel >= 0) through a signed conversion, one instruction (float to
+            # uint64 is a branchy sequence on x86-64); the fraction is exact in float32
+            whole = np.int64(rel)
+            s = np.uint64(whole)
+            frac = rel - np.float32(whole)
             o = out[s, lin]
             out[s, lin] = frac if frac > o else o  # branch-free: neighbours share cells
             in_slices[lin] += 1
