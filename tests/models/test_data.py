@@ -339,6 +339,24 @@ def test_module_val_reads_every_frame_once_in_order(tmp_path):
     assert (b.points[0, 260:] == 0).all() and (b.points[0, :260, 3] >= 0).all()  # zero padding
 
 
+def test_worker_batches_carry_the_same_anchors(tmp_path):
+    """Batches made in a worker process (the lattice tensors pickled across) equal the
+    in-process ones, anchors included, and every batch of a worker shares one lattice."""
+    write_shards(tmp_path, n_shards=1, per_shard=4)
+    runs = []
+    for workers in (0, 1):
+        dm = tiny_module(tmp_path, num_workers=workers)
+        dm.setup("validate")
+        runs.append(list(dm.val_dataloader()))
+    (b0, b1), (w0, w1) = runs
+    for mine, theirs in ((b0, w0), (b1, w1)):
+        assert mine.frame_ids == theirs.frame_ids
+        assert torch.equal(mine.bev, theirs.bev)
+        assert torch.equal(mine.anchors.dense(), theirs.anchors.dense())
+        assert torch.equal(mine.anchors.valid, theirs.anchors.valid)
+    assert b0.anchors.lattice is b1.anchors.lattice
+
+
 def test_module_train_epoch_length_and_seed(tmp_path):
     write_shards(tmp_path, n_shards=3, per_shard=2)
 
