@@ -449,69 +449,51 @@ def test_fill_within_reach_is_the_transforms_fill():
             np.testing.assert_array_equal(out, GroundSurface(grid, height).fill(k).height)
 
 
-@pytest.mark.parametrize("compiled", ["0", "1"])
-def test_fill_nearest_is_the_surface_fill(compiled, monkeypatch):
+def test_fill_nearest_is_the_surface_fill(numba_path):
     """fill_nearest == GroundSurface.fill(np.inf).height, on both paths; all-valid and all-empty
     grids come back as copies."""
-    from gadet.geometry import _jit
     from gadet.geometry.ground import GroundSurface
     from gadet.models.data.encoder import fill_nearest
 
-    if compiled == "1":
-        pytest.importorskip("numba")
-    monkeypatch.setenv("GADET_NUMBA", compiled)
-    _jit.numba_enabled.cache_clear()
-    try:
-        rng = np.random.default_rng(1)
-        for invalid in _masks(rng):
-            grid = BevGrid(0.0, invalid.shape[0] * 0.5, 0.0, invalid.shape[1] * 0.5, -3, 3, 0.5)
-            height = rng.normal(-1.7, 0.3, invalid.shape).astype(np.float32)
-            height[invalid] = np.nan
-            ref = GroundSurface(grid, height).fill(np.inf).height
-            got = fill_nearest(height)
-            assert got.dtype == np.float32 and got is not height
-            np.testing.assert_array_equal(got, ref)
-        full = np.zeros((3, 4), np.float32)
-        assert fill_nearest(full) is not full and (fill_nearest(full) == 0).all()
-        assert np.isnan(fill_nearest(np.full((3, 4), np.nan, np.float32))).all()
-    finally:
-        _jit.numba_enabled.cache_clear()
+    rng = np.random.default_rng(1)
+    for invalid in _masks(rng):
+        grid = BevGrid(0.0, invalid.shape[0] * 0.5, 0.0, invalid.shape[1] * 0.5, -3, 3, 0.5)
+        height = rng.normal(-1.7, 0.3, invalid.shape).astype(np.float32)
+        height[invalid] = np.nan
+        ref = GroundSurface(grid, height).fill(np.inf).height
+        got = fill_nearest(height)
+        assert got.dtype == np.float32 and got is not height
+        np.testing.assert_array_equal(got, ref)
+    full = np.zeros((3, 4), np.float32)
+    assert fill_nearest(full) is not full and (fill_nearest(full) == 0).all()
+    assert np.isnan(fill_nearest(np.full((3, 4), np.nan, np.float32))).all()
 
 
-@pytest.mark.parametrize("compiled", ["0", "1"])
-def test_nearest_heights_at_is_the_fill_at_those_cells(compiled, monkeypatch):
+def test_nearest_heights_at_is_the_fill_at_those_cells(numba_path):
     """nearest_heights_at == fill_nearest(height).reshape(-1)[cells] on both paths, ties included
-    (lattices of valid cells tie everywhere), at every cell, at a lattice's cells and at none."""
-    from gadet.geometry import _jit
+    (lattices of valid cells tie everywhere), at every cell, at a few unsorted cells and at none."""
     from gadet.models.data.encoder import fill_nearest, nearest_heights_at
 
-    if compiled == "1":
-        pytest.importorskip("numba")
-    monkeypatch.setenv("GADET_NUMBA", compiled)
-    _jit.numba_enabled.cache_clear()
-    try:
-        rng = np.random.default_rng(5)
-        for invalid in _masks(rng):
-            height = rng.normal(-1.7, 0.3, invalid.shape).astype(np.float32)
-            height[invalid] = np.nan
-            ref = fill_nearest(height).reshape(-1)
-            every = np.arange(invalid.size)
-            np.testing.assert_array_equal(nearest_heights_at(height, every), ref)
-            some = rng.choice(invalid.size, size=min(7, invalid.size), replace=False)
-            np.testing.assert_array_equal(nearest_heights_at(height, some), ref[some])
-            assert nearest_heights_at(height, every[:0]).shape == (0,)
-        full = np.arange(12, dtype=np.float32).reshape(3, 4)
-        assert nearest_heights_at(full, np.array([11, 0])).tolist() == [11.0, 0.0]
-        assert np.isnan(nearest_heights_at(np.full((3, 4), np.nan, np.float32), [0, 5])).all()
-        # hand-worked, on a 3 x 4 grid with valid cells (0, 0) = 2.0 and (2, 2) = 5.0: (1, 3) is
-        # sqrt(10) from the first and sqrt(2) from the second; (1, 1) and (2, 0) are as far from
-        # both (sqrt(2), 2), and the transform takes the one in the earlier column, (0, 0)
-        hand = np.full((3, 4), np.nan, np.float32)
-        hand[0, 0], hand[2, 2] = 2.0, 5.0
-        got = nearest_heights_at(hand, np.array([1 * 4 + 3, 1 * 4 + 1, 2 * 4 + 0]))
-        assert got.tolist() == [5.0, 2.0, 2.0]
-    finally:
-        _jit.numba_enabled.cache_clear()
+    rng = np.random.default_rng(5)
+    for invalid in _masks(rng):
+        height = rng.normal(-1.7, 0.3, invalid.shape).astype(np.float32)
+        height[invalid] = np.nan
+        ref = fill_nearest(height).reshape(-1)
+        every = np.arange(invalid.size)
+        np.testing.assert_array_equal(nearest_heights_at(height, every), ref)
+        some = rng.choice(invalid.size, size=min(7, invalid.size), replace=False)
+        np.testing.assert_array_equal(nearest_heights_at(height, some), ref[some])
+        assert nearest_heights_at(height, every[:0]).shape == (0,)
+    full = np.arange(12, dtype=np.float32).reshape(3, 4)
+    assert nearest_heights_at(full, np.array([11, 0])).tolist() == [11.0, 0.0]
+    assert np.isnan(nearest_heights_at(np.full((3, 4), np.nan, np.float32), [0, 5])).all()
+    # hand-worked, on a 3 x 4 grid with valid cells (0, 0) = 2.0 and (2, 2) = 5.0: (1, 3) is
+    # sqrt(10) from the first and sqrt(2) from the second; (1, 1) and (2, 0) are as far from
+    # both (sqrt(2), 2), and the transform takes the one in the earlier column, (0, 0)
+    hand = np.full((3, 4), np.nan, np.float32)
+    hand[0, 0], hand[2, 2] = 2.0, 5.0
+    got = nearest_heights_at(hand, np.array([1 * 4 + 3, 1 * 4 + 1, 2 * 4 + 0]))
+    assert got.tolist() == [5.0, 2.0, 2.0]
 
 
 def test_encode_equals_the_direct_composition():

@@ -200,8 +200,6 @@ def _compiled_bev():
     numpy code would ask the filled surface; the caller then runs that code instead. Compiled
     once per machine (numba's cache).
     """
-    import math
-
     import numba
 
     from gadet.geometry._ground_kernels import _bits

@@ -37,34 +37,18 @@ def _column_pass(invalid, ft0):
 
     Along one line every feature lies on the line, so SciPy's lower envelope keeps them all and
     its walk takes the nearer of the valid cells just before and just after, the one before on a
-    tie: ``ft0[i, j]`` is that row (-1 where the column has no valid cell). Row-major sweeps.
+    tie: ``ft0[i, j]`` is that row (-1 where the column has no valid cell). Row-major sweeps
+    (:func:`_column_pass_rows` on every row: about 3 % slower than the writes inlined in the
+    sweep, 0.02 ms at 500 x 300).
     """
-    n0, n1 = invalid.shape
-    last = np.full(n1, -1, np.int32)
-    for i in range(n0):
-        row = invalid[i]
-        out = ft0[i]
-        here = np.int32(i)
-        for j in range(n1):  # branch-free selects, so that LLVM vectorises the sweep
-            last[j] = last[j] if row[j] else here
-            out[j] = last[j]
-    last[:] = -1
-    for i in range(n0 - 1, -1, -1):
-        row = invalid[i]
-        out = ft0[i]
-        here = np.int32(i)
-        for j in range(n1):
-            last[j] = last[j] if row[j] else here
-            before = out[j]
-            after = last[j]
-            take_after = (before < 0) | ((after >= 0) & (here - before > after - here))
-            out[j] = after if take_after else before
+    _column_pass_rows(invalid, np.ones(invalid.shape[0], np.bool_), ft0)
 
 
 @_njit
 def _column_pass_rows(invalid, need, ft0):
     """:func:`_column_pass` written only on the rows where ``need`` is True (the others of
-    ``ft0`` are left as they are): the same sweeps, a fraction of the writes."""
+    ``ft0`` are left as they are): the same sweeps, a fraction of the writes. Branch-free
+    selects in the sweeps, so that LLVM vectorises them."""
     n0, n1 = invalid.shape
     last = np.full(n1, -1, np.int32)
     for i in range(n0):
