@@ -198,9 +198,12 @@ def index_order(x, y, x0, y0, cell_m, n_a, n_b, order, starts):
     n = x.shape[0]
     keys = np.empty(n, np.int32)
     starts[:] = 0
+    # cell_m is a power of two (_PointIndex.build doubles it from 1 m), so the quotient is the
+    # product with its exact inverse: the same correctly rounded float32, without a division
+    inv = np.float32(np.float32(1.0) / cell_m)
     for k in range(n):
-        u = np.float32(np.float32(x[k] - x0) / cell_m)
-        v = np.float32(np.float32(y[k] - y0) / cell_m)
+        u = np.float32(np.float32(x[k] - x0) * inv)
+        v = np.float32(np.float32(y[k] - y0) * inv)
         c = 0 if (u != u or v != v) else _cell(u, n_a) * n_b + _cell(v, n_b)
         keys[k] = c
         starts[c + 1] += 1

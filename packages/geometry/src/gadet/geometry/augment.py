@@ -412,6 +412,8 @@ class _PointIndex:
         cell_m = _INDEX_CELL_M
         while (int(extent / cell_m) + 1) ** 2 > _INDEX_MAX_CELLS:
             cell_m *= 2.0
+        # a power of two: the compiled key multiplies by its exact inverse (index_order)
+        assert math.frexp(cell_m)[0] == 0.5, cell_m
         n_a = n_b = int(extent / cell_m) + 1
         if compiled:
             order = np.empty(len(x), np.int64)
