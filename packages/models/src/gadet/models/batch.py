@@ -31,6 +31,9 @@ import torch
 class AnchorLattice:
     """The frame-independent part of the anchors (one per grid and anchor setting).
 
+    The data pipeline hands the same tensors to every batch: read them, never write them in
+    place (:meth:`Anchors.boxes` returns new tensors).
+
     Attributes
     ----------
     boxes : FloatTensor of shape (A, 7)
@@ -60,6 +63,7 @@ class AnchorLattice:
         return self.boxes.shape[0]
 
     def to(self, device: torch.device | str) -> AnchorLattice:
+        """The lattice with every tensor on ``device``."""
         return AnchorLattice(*(getattr(self, f.name).to(device) for f in fields(self)))
 
 
@@ -135,6 +139,7 @@ class Anchors:
             self.lattice.boxes.new_zeros(0, len(self.lattice), 7))
 
     def to(self, device: torch.device | str) -> Anchors:
+        """The anchors with every tensor on ``device``."""
         return Anchors(self.lattice.to(device), self.ground_z.to(device), self.valid.to(device))
 
 

@@ -8,9 +8,8 @@ Shape shorthand (as in :mod:`gadet.models.batch`):
 - ``C``: BEV channels (``n_slices`` height slices + density).
 - ``X, Y``: BEV cells along x and y (``grid.shape``).
 - ``A``: anchors per frame (fixed by the grid, the sizes, the stride and the yaws).
-- ``M``: GT boxes of the frame; ``N``: points of the frame inside the grid.
-
 - ``L``: points of the anchor lattice (``A`` = classes x ``L`` x yaws).
+- ``M``: GT boxes of the frame; ``N``: points of the frame inside the grid.
 
 The encoder does NOT compute RPN or second-stage targets: the detector assigns them in torch from
 the anchors and ``gt_boxes`` (so that the IoU thresholds and the mini-batch sampling are model
