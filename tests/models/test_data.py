@@ -167,6 +167,14 @@ def test_collate_pads_boxes_and_points():
 def test_collate_all_empty_and_mismatch():
     batch = collate([_encoded(0, 0, "a"), _encoded(0, 0, "b")])
     assert batch.gt_boxes.shape == (2, 0, 7) and batch.points.shape == (2, 0, 4)
+    # another plan of the same anchors (made apart, e.g. by a second encoder) collates
+    from gadet.geometry.anchors import _lattice_plan
+
+    twin = _encoded(1, 0, "t")
+    twin = EncodedFrame(**{**twin.__dict__, "lattice": _lattice_plan.__wrapped__(
+        _COLLATE_GRID, (("Car", (1.0, 1.0, 1.0)),), 0.5, (0.0, float(np.pi / 2)))})
+    assert twin.lattice is not _encoded(0, 0, "a").lattice
+    assert len(collate([_encoded(1, 1, "a"), twin])) == 2
     odd = _encoded(1, 1, "c", grid=BevGrid(0.0, 2.0, 0.0, 1.0, -3.0, 3.0, 0.5))
     with pytest.raises(ValueError, match="different encoders"):
         collate([_encoded(1, 1, "a"), odd])

@@ -583,7 +583,7 @@ def collate(frames: Sequence[EncodedFrame]) -> Batch:
     lattice = frames[0].lattice
     b0 = frames[0].bev.shape
     for f in frames[1:]:
-        if f.lattice is not lattice or f.bev.shape != b0:
+        if not _same_lattice(f.lattice, lattice) or f.bev.shape != b0:
             raise ValueError(
                 f"collate: frame {f.frame_id} has {len(f.lattice.boxes)} anchors and bev "
                 f"{f.bev.shape}, but frame {frames[0].frame_id} has {len(lattice.boxes)} and "
@@ -616,6 +616,13 @@ def collate(frames: Sequence[EncodedFrame]) -> Batch:
         points_valid=torch.from_numpy(points_valid),
         frame_ids=[f.frame_id for f in frames],
     )
+
+
+def _same_lattice(a: LatticePlan, b: LatticePlan) -> bool:
+    """The same plan (every frame of one encoder), or another plan of the same anchors (two
+    encoders of one setting whose plans were made apart)."""
+    return a is b or (a.shape == b.shape and np.array_equal(a.boxes, b.boxes)
+                      and np.array_equal(a.class_index, b.class_index))
 
 
 @functools.lru_cache(maxsize=8)
