@@ -97,6 +97,29 @@ def _envelope(rows, i, g, a):
 
 
 @_njit
+def _walk_heights(rows, g, a, top, height, cols, out):
+    """:func:`_row_pass`'s walk along one row's lower envelope (``g, a, top`` of
+    :func:`_envelope`), stopping at the ascending columns ``cols`` and writing the height of
+    the site it stands on there: ``out[q] = height[rows[k], k]``.
+
+    The walk's step at column ``x`` (move on while the next site is strictly nearer at ``x``)
+    holds at every larger ``x`` once it holds, so walking straight from one column asked for to
+    the next ends on the site the walk over every column ends on.
+    """
+    m = 0
+    k = np.int64(g[0])
+    for q in range(cols.shape[0]):
+        two_x = 2 * np.int64(cols[q])
+        while m < top:
+            k_next = np.int64(g[m + 1])
+            if a[m + 1] - a[m] >= two_x * (k_next - k):
+                break
+            m += 1
+            k = k_next
+        out[q] = height[rows[k], k]
+
+
+@_njit
 def _row_pass(rows, i, g, a, out0, out1):
     """SciPy's ``_VoronoiFT`` along axis 1 on row ``i``: ``rows[j]`` is the column pass's row of
     column j's feature (its column is j), -1 for none; the result goes to ``out0, out1``.
@@ -238,9 +261,9 @@ def fill_nearest_heights(height, invalid, ft0, out):
 
     The column pass and each row's lower envelope are :func:`feature_transform`'s; the walk
     along the row is :func:`_row_pass`'s, writing the current site's height instead of its row
-    and column, so that the gather pass and the two index arrays go. The walk is written out in
-    both: a shared helper returning ``(m, k)`` (``inline="always"``) made both loops about twice
-    as slow.
+    and column (:func:`_walk_heights`, shared with :func:`nearest_heights_at`), so that the
+    gather pass and the two index arrays go. :func:`_row_pass` keeps its own copy of the walk: a
+    helper per step returning ``(m, k)`` (``inline="always"``) made the loops twice as slow.
 
     Parameters
     ----------
@@ -257,23 +280,10 @@ def fill_nearest_heights(height, invalid, ft0, out):
     _column_pass(invalid, ft0)
     g = np.empty(n1, np.int32)
     a = np.empty(n1, np.int64)
+    every = np.arange(n1)
     for i in range(n0):
         rows = ft0[i]
-        top = _envelope(rows, i, g, a)
-        row_out = out[i]
-        m = 0
-        k = np.int64(g[0])
-        value = height[rows[k], k]
-        for x in range(n1):
-            two_x = 2 * np.int64(x)
-            while m < top:
-                k_next = np.int64(g[m + 1])
-                if a[m + 1] - a[m] >= two_x * (k_next - k):
-                    break
-                m += 1
-                k = k_next
-                value = height[rows[k], k]
-            row_out[x] = value
+        _walk_heights(rows, g, a, _envelope(rows, i, g, a), height, every, out[i])
 
 
 @_njit
@@ -283,11 +293,8 @@ def nearest_heights_at(height, invalid, cells, ft0, out):
 
     :func:`fill_nearest_heights` restricted to the rows and columns asked for: the column pass
     (written on those rows only, :func:`_column_pass_rows`), then, on each row that holds a cell
-    asked for, the row's lower envelope and the walk, which stops only at those cells. The
-    walk's step at column ``x`` (move on while the next site is strictly nearer at ``x``) holds
-    at every larger ``x`` once it holds, so walking straight to the next cell asked for ends on
-    the site the full walk ends on. The same cells as the transform, ties included
-    (tests/models/test_data.py).
+    asked for, the row's lower envelope and the walk (:func:`_walk_heights`), which stops only
+    at those cells. The same cells as the transform, ties included (tests/models/test_data.py).
 
     Parameters
     ----------
@@ -309,24 +316,19 @@ def nearest_heights_at(height, invalid, cells, ft0, out):
     _column_pass_rows(invalid, need, ft0)
     g = np.empty(n1, np.int32)
     a = np.empty(n1, np.int64)
+    cols = np.empty(cells.shape[0], np.int64)
     q = 0
     n_q = cells.shape[0]
-    while q < n_q:
+    while q < n_q:  # one row's cells at a time
         i = cells[q] // n1
+        first = i * n1
+        end = q
+        while end < n_q and cells[end] < first + n1:
+            cols[end] = cells[end] - first
+            end += 1
         rows = ft0[i]
-        top = _envelope(rows, i, g, a)
-        m = 0
-        k = np.int64(g[0])
-        while q < n_q and cells[q] // n1 == i:
-            two_x = 2 * np.int64(cells[q] - i * n1)
-            while m < top:
-                k_next = np.int64(g[m + 1])
-                if a[m + 1] - a[m] >= two_x * (k_next - k):
-                    break
-                m += 1
-                k = k_next
-            out[q] = height[rows[k], k]
-            q += 1
+        _walk_heights(rows, g, a, _envelope(rows, i, g, a), height, cols[q:end], out[q:end])
+        q = end
 
 
 @_njit
