@@ -21,16 +21,17 @@ from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
 from llvmlite import ir
 from numba import types
 from numba.extending import intrinsic
 
+from gadet.geometry._jit import kernel_jit
+
 _EMPTY_BIN = np.int16(np.iinfo(np.int16).min)
 _EMPTY = np.int16(np.iinfo(np.int16).max)
 
-_njit = numba.njit(cache=True, nogil=True)
+_njit = kernel_jit()
 
 
 @_njit
@@ -398,7 +399,7 @@ def heights_at(xy, x0, y0, inv_cell, n_x, n_y, height, out):
     return 0
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
+@kernel_jit(inline="always")
 def height_of(x, y, x0, y0, inv_cell, bx, by, height):
     """:func:`heights_at` of one position (``bx, by``: the bits of ``float32(n_x), (n_y)``)."""
     fx = (np.float32(x) - x0) * inv_cell

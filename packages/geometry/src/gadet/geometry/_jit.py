@@ -29,3 +29,26 @@ def numba_enabled() -> bool:
     if os.environ.get("GADET_NUMBA", "1").strip() == "0":
         return False
     return importlib.util.find_spec("numba") is not None
+
+
+def kernel_jit(**options):
+    """``numba.njit`` for a kernel that only reads and writes the arrays it is given.
+
+    Compiled with ``cache=True``, ``nogil=True`` and without numba's runtime (NRT, ``_nrt``):
+    with it, every array view made in a loop (a row ``a[i]``, a slice ``a[k:]``) increfs and
+    decrefs its buffer's reference count with an atomic instruction. The ground surface's min
+    filter makes about fifteen views per row, and the atomics were a quarter of its time (0.90
+    against 0.69 ms per KITTI sweep, the same surface bit for bit). Without the runtime a kernel
+    cannot allocate, which numba refuses at compile time, so the kernels that make arrays keep
+    plain ``numba.njit``. ``_nrt`` is one of numba's jit options (its maintainers use it in
+    their reports); where a numba version no longer knows it, the kernel keeps the runtime.
+
+    This function imports numba: only the kernel modules call it.
+    """
+    import numba
+    from numba.core import cpu
+
+    flags = {"cache": True, "nogil": True, **options}
+    if hasattr(cpu.CPUTargetOptions, "_nrt"):
+        flags["_nrt"] = False
+    return numba.njit(**flags)
