@@ -11,6 +11,7 @@ import io
 import os
 import tarfile
 from collections.abc import Iterable, Iterator, Mapping
+from dataclasses import dataclass
 from pathlib import Path
 
 from gadet.datasets.shards.atomic import FileDigest, atomic_writer
@@ -65,40 +66,139 @@ def write_tar(path: str | os.PathLike, samples: Iterable[Mapping]) -> FileDigest
 def iter_tar_samples(path: str | os.PathLike) -> Iterator[dict]:
     """Read a shard back as webdataset-style raw samples (``__key__``, ``__url__``, ext -> bytes).
 
-    Used by ``--verify``; training reads shards through webdataset itself. A damaged tar raises
-    ``ValueError`` naming the shard and the last member read.
+    Used by ``--verify`` and by the data module's stream. A damaged tar raises ``ValueError``
+    naming the shard and the last member read whole.
+
+    The members are read by :func:`_members`, which parses the headers this module writes
+    itself (GNU and ustar regular files, GNU long names) with one ``read`` per header and one
+    per payload, and hands the rest of the file over to :mod:`tarfile` at the first header of
+    another kind (a pax header, a link, a directory). :mod:`tarfile` costs about 1 ms per KITTI
+    sample in its own header parsing and its buffered member reads: 1.46 against 0.45 ms per
+    sample on the 9 KITTI sweeps (2 MB each), the same bytes.
     """
     path = Path(path)
     current: dict | None = None
-    last = "<start of file>"
+    read = _Progress()
     try:
-        with tarfile.open(path, mode="r:") as tar:
-            for info in tar:
-                if not info.isfile():
-                    continue
-                base = info.name.rsplit("/", 1)[-1]
+        with open(path, "rb") as f:
+            for name, data in _members(f, path, read):
+                base = name.rsplit("/", 1)[-1]
                 key, dot, ext = base.partition(".")
                 if not dot:
-                    raise ValueError(f"shard {path}: member {info.name!r} has no extension")
-                data = tar.extractfile(info).read()
-                if len(data) != info.size:
-                    raise ValueError(f"shard {path}: member {info.name!r} is truncated")
-                last = info.name
+                    raise ValueError(f"shard {path}: member {name!r} has no extension")
+                read.last = name
                 if current is None or current["__key__"] != key:
                     if current is not None:
                         yield current
                     current = {"__key__": key, "__url__": str(path)}
                 current[ext] = data
-            end = tar.offset
-        with open(path, "rb") as f:
-            f.seek(end)
-            marker = f.read(1024)
-        if len(marker) < 1024 or any(marker):
-            raise ValueError(
-                f"shard {path}: truncated or corrupt after member {last!r} "
-                "(no end-of-archive marker)"
-            )
     except (tarfile.TarError, EOFError, OSError) as err:
-        raise ValueError(f"shard {path}: corrupt tar after member {last!r}: {err}") from err
+        raise ValueError(f"shard {path}: corrupt tar after member {read.last!r}: {err}") from err
     if current is not None:
         yield current
+
+
+@dataclass
+class _Progress:
+    """The last member read whole, for the error messages."""
+
+    last: str = "<start of file>"
+
+
+_BLOCK = 512
+_ZERO_BLOCK = bytes(_BLOCK)
+#: Header types :func:`_members` reads itself: regular files (``tarfile.REGULAR_TYPES`` but
+#: sparse ones) and GNU long names; any other header goes to :mod:`tarfile`.
+_REGULAR = (tarfile.REGTYPE, tarfile.AREGTYPE, tarfile.CONTTYPE)
+_LEAN_TYPES = (*_REGULAR, tarfile.GNUTYPE_LONGNAME)
+_POSIX_MAGIC = b"ustar\x0000"
+
+
+def _number(field: bytes) -> int:
+    """A header's numeric field, as ``tarfile.nti``: octal text, or GNU base-256."""
+    if field[0] in (0o200, 0o377):
+        return tarfile.nti(field)
+    text = field.split(b"\0", 1)[0].strip()
+    return int(text, 8) if text else 0
+
+
+def _checksum_ok(header: bytes) -> bool:
+    """``tarfile``'s test: the stored sum is the unsigned or the signed byte sum of the header
+    with its checksum field counted as spaces."""
+    try:
+        stored = _number(header[148:156])
+    except ValueError:
+        return False
+    if stored == 256 + sum(header[:148]) + sum(header[156:]):
+        return True
+    return stored in tarfile.calc_chksums(header)
+
+
+def _members(f, path: Path, read: _Progress) -> Iterator[tuple[str, bytes]]:
+    """``(name, payload)`` of each regular member of the open tar ``f``, in file order.
+
+    A missing end-of-archive marker (two zero blocks), a header cut short or with a wrong
+    checksum, and a payload cut short raise ``ValueError`` naming the shard and ``read.last``.
+    """
+
+    def damaged(why: str) -> ValueError:
+        return ValueError(f"shard {path}: truncated or corrupt after member {read.last!r} ({why})")
+
+    long_name = None
+    name_at = 0  # where the member being read starts: its long-name header, if any
+    while True:
+        at = f.tell()
+        header = f.read(_BLOCK)
+        if header == _ZERO_BLOCK:
+            if f.read(_BLOCK) != _ZERO_BLOCK:
+                raise damaged("no end-of-archive marker")
+            return
+        if len(header) < _BLOCK:
+            raise damaged("no end-of-archive marker" if not header else f"header cut at byte {at}")
+        if not _checksum_ok(header):
+            raise damaged(f"bad header checksum at byte {at}")
+        kind = header[156:157]
+        if long_name is None:
+            name_at = at
+        if kind not in _LEAN_TYPES:
+            f.seek(name_at)
+            yield from _tarfile_members(f, path, read)
+            return
+        size = _number(header[124:136])
+        data = f.read(size)
+        if len(data) != size:
+            raise ValueError(
+                f"shard {path}: corrupt tar after member {read.last!r}: the member at byte {at} "
+                f"is truncated ({len(data)} of {size} bytes)"
+            )
+        f.seek(-size % _BLOCK, 1)
+        if kind == tarfile.GNUTYPE_LONGNAME:
+            long_name = tarfile.nts(data, "utf-8", "surrogateescape")
+            continue
+        name = long_name or tarfile.nts(header[:100], "utf-8", "surrogateescape")
+        if long_name is None and header[257:265] == _POSIX_MAGIC and header[345]:
+            name = tarfile.nts(header[345:500], "utf-8", "surrogateescape") + "/" + name
+        long_name = None
+        if kind == tarfile.AREGTYPE and name.endswith("/"):
+            continue  # an old-style directory entry, as tarfile reads it
+        yield name, data
+
+
+def _tarfile_members(f, path: Path, read: _Progress) -> Iterator[tuple[str, bytes]]:
+    """:func:`_members` by :mod:`tarfile`, from the current position of ``f`` on."""
+    with tarfile.open(fileobj=f, mode="r:") as tar:
+        for info in tar:
+            if not info.isfile():
+                continue
+            data = tar.extractfile(info).read()
+            if len(data) != info.size:
+                raise ValueError(f"shard {path}: member {info.name!r} is truncated")
+            yield info.name, data
+        end = tar.offset
+    f.seek(end)
+    marker = f.read(2 * _BLOCK)
+    if len(marker) < 2 * _BLOCK or any(marker):
+        raise ValueError(
+            f"shard {path}: truncated or corrupt after member {read.last!r} "
+            "(no end-of-archive marker)"
+        )

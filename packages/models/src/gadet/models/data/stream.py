@@ -85,8 +85,9 @@ def tar_samples(shards: Iterator[dict]) -> Iterator[dict]:
     """Shard dicts (``{"url": ...}``) -> raw samples, as ``webdataset.tarfile_samples``.
 
     Local shards are read by :func:`gadet.datasets.shards.tar_writer.iter_tar_samples`, the
-    reader of ``--verify``: a damaged or truncated tar raises ``ValueError`` naming the shard and
-    the last member read before the damage (webdataset's own reader names only the shard).
+    reader of ``--verify`` (its own header parsing for the tars the build writes, tarfile for
+    the rest): a damaged or truncated tar raises ``ValueError`` naming the shard and the last
+    member read before the damage (webdataset's own reader names only the shard).
     Other URLs (``pipe:``, ``http://``) go through webdataset.
     """
     from gadet.datasets.shards.tar_writer import iter_tar_samples
