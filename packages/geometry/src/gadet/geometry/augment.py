@@ -363,10 +363,14 @@ def _percentiles(z: np.ndarray, q: tuple[float, ...]) -> tuple[float, ...]:
 
 #: Cells of :class:`_PointIndex` hold keys in uint16 (numpy's radix sort): at most 65535 cells.
 _INDEX_MAX_CELLS = 65535
-#: Edge of an index cell, metres (larger when the scene's extent needs it). A query reads one
-#: cell more on each side, so 2 m cells read about 10 x 10 m around a car; 1 m cells make GT
-#: sampling's placement path about 1.35x faster on the 9 KITTI sweeps (0.5 m: more, smaller
-#: reads, slower again). The same placements either way.
+#: How far past a query's rectangle the index cells it reads must reach, metres: far above the
+#: float32 rounding of a point's cell key (about 1e-5 m at 100 m from the index's corner), so
+#: that the cells read hold every point the exact test takes.
+_SPAN_MARGIN_M = 1e-3
+#: Edge of an index cell, metres (larger when the scene's extent needs it). A query reads the
+#: cells under the box's axis-aligned extent; 1 m cells made GT sampling's placement path about
+#: 1.35x faster than 2 m on the 9 KITTI sweeps, and 0.5 m is slower again (17.2 against 12.1 ms
+#: per frame: four times the cells to count and to walk). The same placements either way.
 _INDEX_CELL_M = 1.0
 
 
@@ -376,8 +380,8 @@ class _PointIndex:
 
     Cell ``(a, b)`` holds the points with ``clip(floor((x - x0) / cell_m), 0, n_a - 1) == a``
     (and the same along y); ``order[starts[a * n_b + b] : starts[a * n_b + b + 1]]`` are their
-    indices. A query reads the cells one cell wider than its square on every side, so that float
-    rounding can never leave out a point the exact test would take.
+    indices. A query reads the cells that its rectangle, grown by ``_SPAN_MARGIN_M``, touches,
+    so that float rounding can never leave out a point the exact test would take.
     """
 
     order: np.ndarray  # (N,) int64
@@ -432,15 +436,18 @@ class _PointIndex:
         np.cumsum(np.bincount(key, minlength=n_a * n_b), out=starts[1:])
         return _PointIndex(order, starts, x0, y0, cell_m, n_a, n_b)
 
-    def cell_spans(self, cx: float, cy: float, r: float) -> tuple[int, int, int, int]:
-        """``(a0, a1, b0, b1)``: the index cells (inclusive) a query of that square reads."""
-        a0, a1 = self._span(cx - r, cx + r, self.x0, self.n_a)
-        b0, b1 = self._span(cy - r, cy + r, self.y0, self.n_b)
+    def cell_spans(
+        self, cx: float, cy: float, rx: float, ry: float
+    ) -> tuple[int, int, int, int]:
+        """``(a0, a1, b0, b1)``: the index cells (inclusive) that a query of the rectangle
+        ``|x - cx| <= rx, |y - cy| <= ry`` reads."""
+        a0, a1 = self._span(cx - rx, cx + rx, self.x0, self.n_a)
+        b0, b1 = self._span(cy - ry, cy + ry, self.y0, self.n_b)
         return a0, a1, b0, b1
 
     def candidates(self, cx: float, cy: float, r: float) -> np.ndarray:
         """Indices (a superset) of the points within the square ``|x - cx|, |y - cy| <= r``."""
-        a0, a1, b0, b1 = self.cell_spans(cx, cy, r)
+        a0, a1, b0, b1 = self.cell_spans(cx, cy, r, r)
         rows = [self.order[self.starts[a * self.n_b + b0] : self.starts[a * self.n_b + b1 + 1]]
                 for a in range(a0, a1 + 1)]
         return rows[0] if len(rows) == 1 else np.concatenate(rows)
@@ -448,8 +455,8 @@ class _PointIndex:
     def _span(self, lo: float, hi: float, origin: float, n: int) -> tuple[int, int]:
         # Python floats are IEEE doubles, so this is np.floor / np.clip on float64 (the same
         # cells) at a tenth of the cost of numpy's scalar calls.
-        a0 = min(max(math.floor((lo - origin) / self.cell_m) - 1, 0), n - 1)
-        a1 = min(max(math.floor((hi - origin) / self.cell_m) + 1, 0), n - 1)
+        a0 = min(max(math.floor((lo - _SPAN_MARGIN_M - origin) / self.cell_m), 0), n - 1)
+        a1 = min(max(math.floor((hi + _SPAN_MARGIN_M - origin) / self.cell_m), 0), n - 1)
         return a0, a1
 
 
@@ -520,9 +527,12 @@ class _Scene:
         ix = self.index
         r = _square_radius(box)
         b = np.asarray(box, np.float64)
-        cells = (ix.order, ix.starts, ix.n_b, *ix.cell_spans(float(b[0]), float(b[1]), r))
-        square = (np.float32(b[0]), np.float32(b[1]), np.float32(r), b, float(np.cos(b[6])),
-                  float(np.sin(b[6])))
+        cos, sin = float(np.cos(b[6])), float(np.sin(b[6]))
+        # the cells under the box's axis-aligned extent: every point inside lies there
+        rx = 0.5 * (b[3] * abs(cos) + b[4] * abs(sin))
+        ry = 0.5 * (b[3] * abs(sin) + b[4] * abs(cos))
+        cells = (ix.order, ix.starts, ix.n_b, *ix.cell_spans(float(b[0]), float(b[1]), rx, ry))
+        square = (np.float32(b[0]), np.float32(b[1]), np.float32(r), b, cos, sin)
         return cells, square
 
     def mark_inside(self, box: np.ndarray, mark: np.ndarray) -> None:
