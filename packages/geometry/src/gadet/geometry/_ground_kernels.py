@@ -11,10 +11,13 @@ differently from the numpy path (one streaming pass over the rows, van Herk / Gi
 see :func:`filter_decode`): a min is exact in any order, so only the decoding has to match.
 
 This module imports numba; ``gadet.geometry.ground`` imports it only when
-:func:`gadet.geometry._jit.numba_enabled`. The inner loops are small functions over 1-D arrays
-with offsets taken as slices: an index computed inside the loop (``a[c + sh]``) keeps LLVM from
-vectorising it, a slice (``a[sh:][c]``) does not (about 5x on the pass along y). The per-point
-loops index with unsigned integers, which spares numba's wrap-around of negative indices.
+:func:`gadet.geometry._jit.numba_enabled`. Every kernel is compiled by
+:func:`gadet.geometry._jit.kernel_jit`, without numba's runtime: a kernel allocates nothing (the
+caller passes every buffer), and the row views of the filter cost no atomic reference counts.
+The inner loops are small functions over 1-D arrays with offsets taken as slices: an index
+computed inside the loop (``a[c + sh]``) keeps LLVM from vectorising it, a slice (``a[sh:][c]``)
+does not (about 5x on the pass along y). The per-point loops index with unsigned integers, which
+spares numba's wrap-around of negative indices.
 """
 
 from __future__ import annotations

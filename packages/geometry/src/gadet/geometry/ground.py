@@ -14,13 +14,12 @@ Algorithm (``../shared/DESIGN.md``, "The ground surface"):
 
 Speed. The whole estimate is one binning pass and one separable filter. On the 9 KITTI frames
 (120k points, 360 degrees, bench/bench_ground.py) on one core of this project's CI machine, the
-numpy code below takes about 8.6 ms and, where numba is installed (the optional ``fast`` extra),
-the fused kernels of :mod:`gadet.geometry._ground_kernels` take about 2.1-2.3 ms called back to
-back and 3.1 ms interleaved with other work, as bench/bench_ground.py calls them (medians on a
-quiet machine, with binning 0.7 ms, filter and decoding 0.85-0.9 ms, labels 0.3 ms; from 5 ms
-two revisions before, timed interleaved in one process: binning 1.8 -> 1.0 -> 0.7 ms, filter and
-decoding 2.2 -> 0.9 ms, labels 0.5 -> 0.3 ms) and give the same surface and labels bit for bit;
-a naive ``np.maximum.at`` + ``scipy.ndimage.minimum_filter`` version takes about 25 ms on the
+numpy code below takes about 7.8 ms and, where numba is installed (the optional ``fast`` extra),
+the fused kernels of :mod:`gadet.geometry._ground_kernels` take about 2.3 ms called back to back
+and 2.5 ms interleaved with other work, as bench/bench_ground.py calls them (medians on a quiet
+machine: binning 0.84 ms, filter and decoding 0.69 ms, labels 0.54 ms, the buffer reset 0.1 ms;
+from 5 ms four revisions before) and give the same surface and labels bit for bit;
+a naive ``np.maximum.at`` + ``scipy.ndimage.minimum_filter`` version takes about 22 ms on the
 same machine. The point look-ups (:meth:`GroundSurface.is_ground`, :meth:`GroundSurface.height_at`)
 have compiled twins too, about 6x faster than their numpy code and bit-equal. Three choices make
 the numpy code fast:
@@ -572,10 +571,10 @@ def _estimate_compiled(p, grid, r, tolerance_m, fill_pits):
     """:func:`_estimate` with the numba kernels of :mod:`gadet.geometry._ground_kernels`.
 
     The same surface and labels bit for bit (tests/geometry/test_jit.py): on a KITTI sweep
-    about 2.1-2.3 ms called back to back, and 0.40 of the numpy code's time when the two are
-    interleaved (about 5.3 against 13 ms on a loaded machine: the numpy code's temporaries evict
-    the kernels' buffers). The binning is one branch-light loop, and the filter and the decoding
-    one pass over the rows that skips those without points.
+    about 2.3 ms called back to back and 2.5 ms interleaved with other methods (the numpy code:
+    7.8 ms). The binning is one branch-light loop, and the filter and the decoding one pass over
+    the rows that skips those without points; both are compiled without numba's runtime
+    (:func:`gadet.geometry._jit.kernel_jit`).
     """
     from gadet.geometry import _ground_kernels as _kernels  # imports numba
 
