@@ -37,9 +37,8 @@ def _column_pass(invalid, ft0):
 
     Along one line every feature lies on the line, so SciPy's lower envelope keeps them all and
     its walk takes the nearer of the valid cells just before and just after, the one before on a
-    tie: ``ft0[i, j]`` is that row (-1 where the column has no valid cell). Row-major sweeps
-    (:func:`_column_pass_rows` on every row: about 3 % slower than the writes inlined in the
-    sweep, 0.02 ms at 500 x 300).
+    tie: ``ft0[i, j]`` is that row (-1 where the column has no valid cell). Row-major sweeps:
+    :func:`_column_pass_rows` on every row.
     """
     _column_pass_rows(invalid, np.ones(invalid.shape[0], np.bool_), ft0)
 
@@ -47,30 +46,52 @@ def _column_pass(invalid, ft0):
 @_njit
 def _column_pass_rows(invalid, need, ft0):
     """:func:`_column_pass` written only on the rows where ``need`` is True (the others of
-    ``ft0`` are left as they are): the same sweeps, a fraction of the writes. Branch-free
-    selects in the sweeps, so that LLVM vectorises them."""
+    ``ft0`` are left as they are): the same sweeps, a fraction of the writes.
+
+    Each row's step is a function of its own over 1-D rows (:func:`_advance`,
+    :func:`_take_nearer`): written inline in the loop over the 2-D arrays, LLVM left the row
+    loops scalar (0.69 against 0.13-0.24 ms at 500 x 300 cells); as functions of their own they
+    are vectorised, branch-free selects.
+    """
     n0, n1 = invalid.shape
     last = np.full(n1, -1, np.int32)
     for i in range(n0):
-        row = invalid[i]
-        here = np.int32(i)
-        for j in range(n1):
-            last[j] = last[j] if row[j] else here
+        _advance(invalid[i], last, np.int32(i))
         if need[i]:
-            ft0[i] = last
+            _copy_row(last, ft0[i])
     last[:] = -1
     for i in range(n0 - 1, -1, -1):
-        row = invalid[i]
         here = np.int32(i)
-        for j in range(n1):
-            last[j] = last[j] if row[j] else here
+        _advance(invalid[i], last, here)
         if need[i]:
-            out = ft0[i]
-            for j in range(n1):
-                before = out[j]
-                after = last[j]
-                take_after = (before < 0) | ((after >= 0) & (here - before > after - here))
-                out[j] = after if take_after else before
+            _take_nearer(ft0[i], last, here)
+
+
+@_njit
+def _advance(invalid_row, last, here):
+    """One sweep step: ``last[j] = here`` where row ``here`` is valid in column j."""
+    for j in range(last.shape[0]):
+        last[j] = last[j] if invalid_row[j] else here
+
+
+@_njit
+def _copy_row(src, dst):
+    for j in range(src.shape[0]):
+        dst[j] = src[j]
+
+
+@_njit
+def _take_nearer(out, after_rows, here):
+    """``out[j]`` = the nearer to row ``here`` of the valid row before it (``out[j]``) and the
+    one after it (``after_rows[j]``), -1 for none; the one before on a tie.
+
+    (:func:`_column_pass_rows`' second sweep.)
+    """
+    for j in range(out.shape[0]):
+        before = out[j]
+        after = after_rows[j]
+        take_after = (before < 0) | ((after >= 0) & (here - before > after - here))
+        out[j] = after if take_after else before
 
 
 @_njit
@@ -181,9 +202,9 @@ def feature_transform(invalid, ft0, ft1):
         _row_pass(rows, i, g, a, ft0[i], ft1[i])
 
 
-#: The largest reach (cells) for which :func:`fill_within_reach` beats the feature transform: its
-#: cost grows by about 0.055 ms per cell of reach on a 500 x 300 KITTI surface, from 1.5 ms at
-#: 2 cells (5 cells, GT sampling's 1.0 m at 0.2 m: 1.8 ms) to the transform's 3.9 ms at about 40.
+#: The largest reach (cells) for which :func:`fill_within_reach` is used instead of the feature
+#: transform: on a 500 x 300 KITTI surface it takes 0.94 ms at reach 0, 1.3 ms at 5 (GT
+#: sampling's 1.0 m at 0.2 m) and 3.3 ms at 32, against the transform's 4.0 ms.
 MAX_SCAN_REACH = 32
 
 
@@ -230,28 +251,52 @@ def fill_within_reach(height, invalid, reach, k2, ft0, out):
         keys[j] = (none << shift) + j
     own = keys[reach : reach + n1]
     best = np.empty(n1, np.int64)
-    nan = np.float32(np.nan)
     for i in range(n0):
         rows = ft0[i]
-        for j in range(n1):
-            r = rows[j]
-            d = np.int64(r - i)
-            own[j] = ((none if r < 0 else d * d) << shift) + j + reach
-        best[:] = own
+        _column_keys(rows, i, none, shift, reach, own)
+        _copy_row(own, best)
         for r in range(1, reach + 1):
             step = np.int64(r * r) << shift
             left = keys[reach - r : reach - r + n1]
             right = keys[reach + r : reach + r + n1]
-            for x in range(n1):
-                best[x] = min(best[x], min(left[x], right[x]) + step)
-        row_out = out[i]
-        for x in range(n1):
-            d2 = best[x] >> shift
-            if np.float64(d2) <= k2:
-                j = (best[x] & low) - reach
-                row_out[x] = height[rows[j], j]
-            else:
-                row_out[x] = nan
+            _min_of_shifted(best, left, right, step)
+        _heights_within(best, shift, low, reach, k2, rows, height, out[i])
+
+
+# The row steps of fill_within_reach, each a function of its own over 1-D rows so that LLVM
+# vectorises the first two (see _column_pass_rows).
+
+
+@_njit
+def _column_keys(rows, i, none, shift, reach, own):
+    """``own[j]`` = the key ``d^2 << shift | (j + reach)`` of column j's nearest valid row
+    ``rows[j]`` (``d = rows[j] - i``; ``none`` for no valid row)."""
+    for j in range(own.shape[0]):
+        r = rows[j]
+        d = np.int64(r - i)
+        own[j] = ((none if r < 0 else d * d) << shift) + j + reach
+
+
+@_njit
+def _min_of_shifted(best, left, right, step):
+    """``best = minimum(best, minimum(left, right) + step)``."""
+    for x in range(best.shape[0]):
+        best[x] = min(best[x], min(left[x], right[x]) + step)
+
+
+@_njit
+def _heights_within(best, shift, low, reach, k2, rows, height, row_out):
+    """The height of each column's winner (key ``best[x]``) where its squared distance is within
+    ``k2``, else NaN."""
+    nan = np.float32(np.nan)
+    for x in range(best.shape[0]):
+        key = best[x]
+        # branch-free (which cells are within reach follows the scan pattern, and a branch on it
+        # was mispredicted): every key's low bits name a column of the row, and a column
+        # without a valid row reads row 0, whose height the select then drops
+        j = (key & low) - reach
+        h = height[np.uint64(max(rows[j], 0)), np.uint64(j)]
+        row_out[x] = h if np.float64(key >> shift) <= k2 else nan
 
 
 @_njit

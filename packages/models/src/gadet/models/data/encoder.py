@@ -512,7 +512,7 @@ def fill_within(height: np.ndarray, k_cells: float) -> np.ndarray:
     transform as :func:`fill_nearest`, the same cell wins a tie), with the distances worked out
     from the nearest cells' indices. With numba and ``k_cells <= 32`` the row pass is a scan of
     the columns within reach instead (:func:`gadet.models.data._kernels.fill_within_reach`, the
-    same cells): 1.8 against 3.9 ms for GT sampling's 5-cell bridge of a 500 x 300 surface.
+    same cells): 1.3 against 4.0 ms for GT sampling's 5-cell bridge of a 500 x 300 surface.
 
     Returns
     -------
