@@ -291,9 +291,9 @@ def _heights_within(best, shift, low, reach, k2, rows, height, row_out):
     nan = np.float32(np.nan)
     for x in range(best.shape[0]):
         key = best[x]
-        # branch-free (which cells are within reach follows the scan pattern, and a branch on it
-        # was mispredicted): every key's low bits name a column of the row, and a column
-        # without a valid row reads row 0, whose height the select then drops
+        # branch-free: a winning key's low bits name a column of the row (a sentinel's key
+        # plus its r^2 step never beats the column's own key), and a column without a valid
+        # row reads row 0, whose height the select then drops
         j = (key & low) - reach
         h = height[np.uint64(max(rows[j], 0)), np.uint64(j)]
         row_out[x] = h if np.float64(key >> shift) <= k2 else nan
