@@ -518,7 +518,8 @@ def test_compiled_flip_rotate_scale_is_the_numpy_one(monkeypatch):
 @pytest.mark.parametrize("flag", ["0", "1"])
 def test_flip_rotate_scale_with_a_region_is_the_crop_of_its_result(flag, monkeypatch):
     """region= gives the rows of the full result that the region contains, in order, on both
-    paths; points pushed exactly onto a bound by the scale stay on the half-open side."""
+    paths and for any number of point columns (the compiled path has its own 4-column loop);
+    points pushed exactly onto a bound by the scale stay on the half-open side."""
     if flag == "1":
         pytest.importorskip("numba")
     from gadet.geometry import _jit
@@ -531,15 +532,16 @@ def test_flip_rotate_scale_with_a_region_is_the_crop_of_its_result(flag, monkeyp
     monkeypatch.setenv("GADET_NUMBA", flag)
     _jit.numba_enabled.cache_clear()
     try:
-        for seed in range(6):
+        for seed, cols in zip(range(6), (4, 3, 6, 4, 5, 4), strict=True):
+            wide = np.concatenate([pts, pts[:, :2]], axis=1)[:, :cols]
             kw = dict(rng=np.random.default_rng(seed), flip_p=0.5, max_angle_rad=np.pi,
                       min_factor=0.9, max_factor=1.1)
-            full, b_full, drawn = flip_rotate_scale(pts, boxes, **kw)
+            full, b_full, drawn = flip_rotate_scale(wide, boxes, **kw)
             kw["rng"] = np.random.default_rng(seed)
-            got, b_got, drawn_too = flip_rotate_scale(pts, boxes, region=region, **kw)
+            got, b_got, drawn_too = flip_rotate_scale(wide, boxes, region=region, **kw)
             np.testing.assert_array_equal(got, full[region.contains(full)])
             np.testing.assert_array_equal(b_got, b_full)
-            assert drawn_too == drawn and 0 < len(got) < len(full)
+            assert drawn_too == drawn and 0 < len(got) < len(full) and got.shape[1] == cols
         # unscaled, unturned: z = -2 is in the band [-2, 1), z = 1 and NaN are not
         kw = dict(rng=np.random.default_rng(0), flip_p=0.0, max_angle_rad=0.0, min_factor=1.0,
                   max_factor=1.0)

@@ -1023,11 +1023,16 @@ def _compiled_flip_rotate_scale_crop():
     """:func:`_compiled_flip_rotate_scale`'s point, then ``BevGrid.contains`` of it (float32
     bounds), with the kept rows written one after another into ``out``; returns their count.
     Every row is written and the write position advances only for a kept one, so the loop has
-    no branch on the test. Compiled once per machine (numba's cache)."""
+    no branch on the test. Points of 4 columns (x, y, z, intensity: every lidar frame here) take
+    a loop of their own that copies the fourth column by name: with the loop over the remaining
+    columns the pass took 1.81 instead of 1.03 ms per KITTI sweep. The point's transform is
+    written out in both loops, and the general one is a function of its own: as an inlined
+    helper returning ``(a, b)``, or with both loops in one function, the 4-column loop took
+    1.72 ms again. Compiled once per machine (numba's cache)."""
     import numba
 
     @numba.njit(cache=True, nogil=True)
-    def kernel(p, flipped, c, s, factor, x0, x1, y0, y1, z0, z1, out):
+    def any_columns(p, flipped, c, s, factor, x0, x1, y0, y1, z0, z1, out):
         n, m = p.shape
         w = 0
         for k in range(n):
@@ -1043,6 +1048,27 @@ def _compiled_flip_rotate_scale_crop():
             out[w, 2] = z
             for col in range(3, m):
                 out[w, col] = p[k, col]
+            w += (a >= x0) & (a < x1) & (b >= y0) & (b < y1) & (z >= z0) & (z < z1)
+        return w
+
+    @numba.njit(cache=True, nogil=True)
+    def kernel(p, flipped, c, s, factor, x0, x1, y0, y1, z0, z1, out):
+        n, m = p.shape
+        if m != 4:
+            return any_columns(p, flipped, c, s, factor, x0, x1, y0, y1, z0, z1, out)
+        w = 0
+        for k in range(n):  # any_columns' loop with the fourth column copied by name
+            x = np.float64(p[k, 0])
+            y = np.float64(p[k, 1])
+            if flipped:
+                y = -y
+            a = np.float32(c * x - s * y) * factor
+            b = np.float32(s * x + c * y) * factor
+            z = p[k, 2] * factor
+            out[w, 0] = a
+            out[w, 1] = b
+            out[w, 2] = z
+            out[w, 3] = p[k, 3]
             w += (a >= x0) & (a < x1) & (b >= y0) & (b < y1) & (z >= z0) & (z < z1)
         return w
 
