@@ -235,7 +235,7 @@ def test_compiled_crop_is_the_numpy_one(grid, monkeypatch, repo_root):
     odd[5000:5100] = np.nan
     odd[5100:5200, 2] = [grid.z_min_m, grid.z_max_m] * 50
     encoder = FrameEncoder(grid=grid, classes=["Car"], anchor_sizes={"Car": [3.9, 1.6, 1.56]})
-    for pts in (real, odd, odd[::3], real[:0]):
+    for pts in (real, odd, odd[::3], real[:0], odd[:, :3], np.c_[odd, odd[:, :2]]):
         out = {}
         for flag in ("0", "1"):
             monkeypatch.setenv("GADET_NUMBA", flag)

@@ -16,8 +16,8 @@ tie"). :func:`fill_nearest_heights` is the same transform writing the heights th
 :func:`fill_within_reach` is the fill within a few cells (GT sampling's ring-gap bridge) as a
 scan of the nearby columns instead of the transform's row pass, the same cells.
 
-:func:`crop_mask` is the mask of the encoder's crop to the grid in one pass, with NumPy's
-float32 comparisons.
+:func:`crop_rows` is the encoder's crop to the grid in one pass, with NumPy's float32
+comparisons.
 
 This module imports numba; the encoder imports it only when
 :func:`gadet.geometry._jit.numba_enabled`.
@@ -392,11 +392,37 @@ def fill_from_features_within(height, ft0, ft1, k2, out):
 
 
 @_njit
-def crop_mask(points, x0, x1, y0, y1, z0, z1, keep):
-    """``keep[k]`` = row k lies in ``[x0, x1) x [y0, y1) x [z0, z1)`` (float32 compares, False
-    for NaN). ``points`` is (N, >=3) float32."""
+def crop_rows(points, x0, x1, y0, y1, z0, z1, out):
+    """The rows of ``points`` (N, m) float32 inside ``[x0, x1) x [y0, y1) x [z0, z1)`` (float32
+    compares, NaN outside), in order, written to ``out[:n]`` (``out`` (>= N, m)); returns
+    ``n``. Every row is written and the write position advances only for a kept one, so the
+    loop has no branch on the test. Points of 4 columns take a loop of their own that copies
+    the columns by name (as the flip / rotate / scale kernel of ``gadet.geometry.augment``): a
+    loop over the columns is several times slower."""
+    if points.shape[1] != 4:
+        return _crop_rows_any(points, x0, x1, y0, y1, z0, z1, out)
+    w = 0
     for k in range(points.shape[0]):
         x = points[k, 0]
         y = points[k, 1]
         z = points[k, 2]
-        keep[k] = (x >= x0) & (x < x1) & (y >= y0) & (y < y1) & (z >= z0) & (z < z1)
+        out[w, 0] = x
+        out[w, 1] = y
+        out[w, 2] = z
+        out[w, 3] = points[k, 3]
+        w += (x >= x0) & (x < x1) & (y >= y0) & (y < y1) & (z >= z0) & (z < z1)
+    return w
+
+
+@_njit
+def _crop_rows_any(points, x0, x1, y0, y1, z0, z1, out):
+    """:func:`crop_rows` for any number of columns."""
+    w = 0
+    for k in range(points.shape[0]):
+        x = points[k, 0]
+        y = points[k, 1]
+        z = points[k, 2]
+        for col in range(points.shape[1]):
+            out[w, col] = points[k, col]
+        w += (x >= x0) & (x < x1) & (y >= y0) & (y < y1) & (z >= z0) & (z < z1)
+    return w

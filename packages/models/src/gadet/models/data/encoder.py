@@ -220,23 +220,26 @@ class FrameEncoder:
         return lattice_plan(self.grid, self.anchor_sizes, stride_m=self.anchor_stride_m)
 
     def crop_points(self, points: np.ndarray) -> np.ndarray:
-        """The points inside the grid: ``(N', 4)`` float32, order kept.
+        """The points inside the grid: ``(N', m)`` float32 of the input's m columns, order kept.
 
-        For float32 points the mask is one compiled pass where numba is installed (the same
-        comparisons, with the bounds as float32 as NumPy takes them): 1.1 against 2.1 ms for
-        the six masks and ``np.compress`` below on a KITTI sweep (interleaved, one core).
+        For float32 points the test and the copy are one compiled pass where numba is installed
+        (:func:`gadet.models.data._kernels.crop_rows`: the same comparisons, with the bounds as
+        float32 as NumPy takes them, the kept rows written in order): about 0.5 against 1.2 ms
+        for a compiled mask and ``np.compress``, and 2.1 ms for the six masks and
+        ``np.compress`` below, on a KITTI sweep. The result is then a view of the first rows of
+        a frame-sized buffer.
         """
         g = self.grid
         if points.dtype == np.float32 and points.ndim == 2 and numba_enabled():
             from gadet.models.data import _kernels  # imports numba
 
-            keep = np.empty(len(points), bool)
-            _kernels.crop_mask(points, *(np.float32(v) for v in (
-                g.x_min_m, g.x_max_m, g.y_min_m, g.y_max_m, g.z_min_m, g.z_max_m)), keep)
-        else:
-            keep = g.contains(points)
+            out = np.empty(points.shape, np.float32)
+            n = _kernels.crop_rows(points, *(np.float32(v) for v in (
+                g.x_min_m, g.x_max_m, g.y_min_m, g.y_max_m, g.z_min_m, g.z_max_m)), out)
+            return out[:n]
         # np.compress copies whole rows, about 8x faster than boolean row indexing
-        return np.ascontiguousarray(np.compress(keep, points, axis=0), dtype=np.float32)
+        return np.ascontiguousarray(np.compress(g.contains(points), points, axis=0),
+                                    dtype=np.float32)
 
     def filter_gt(self, boxes: np.ndarray, names: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:
         """GT boxes with their centre in the grid, DontCare dropped, classes indexed.
