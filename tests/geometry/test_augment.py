@@ -518,7 +518,7 @@ def test_compiled_flip_rotate_scale_is_the_numpy_one(monkeypatch):
 @pytest.mark.parametrize("flag", ["0", "1"])
 def test_flip_rotate_scale_with_a_region_is_the_crop_of_its_result(flag, monkeypatch):
     """region= gives the rows of the full result that the region contains, in order, on both
-    paths and for any number of point columns (the compiled path has its own 4-column loop);
+    paths and for any number of point columns (the compiled path takes 4, the numpy code any);
     points pushed exactly onto a bound by the scale stay on the half-open side."""
     if flag == "1":
         pytest.importorskip("numba")

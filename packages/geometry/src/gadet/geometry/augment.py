@@ -967,13 +967,14 @@ def flip_rotate_scale(
             _compiled_flip_rotate_scale()(pts, flipped, float(c), float(s), np.float32(factor),
                                           out)
             return out, bxs, drawn
-        bounds = (region.x_min_m, region.x_max_m, region.y_min_m, region.y_max_m,
-                  region.z_min_m, region.z_max_m)
-        n = _compiled_flip_rotate_scale_crop()(
-            pts, flipped, float(c), float(s), np.float32(factor),
-            *(np.float32(v) for v in bounds), out,
-        )
-        return out[:n], bxs, drawn
+        if pts.shape[1] == 4:  # x, y, z, intensity: every lidar frame of this project
+            bounds = (region.x_min_m, region.x_max_m, region.y_min_m, region.y_max_m,
+                      region.z_min_m, region.z_max_m)
+            n = _compiled_flip_rotate_scale_crop()(
+                pts, flipped, float(c), float(s), np.float32(factor),
+                *(np.float32(v) for v in bounds), out,
+            )
+            return out[:n], bxs, drawn
     x = pts[:, 0].astype(np.float64)
     y = pts[:, 1].astype(np.float64)
     if flipped:
@@ -1023,41 +1024,15 @@ def _compiled_flip_rotate_scale_crop():
     """:func:`_compiled_flip_rotate_scale`'s point, then ``BevGrid.contains`` of it (float32
     bounds), with the kept rows written one after another into ``out``; returns their count.
     Every row is written and the write position advances only for a kept one, so the loop has
-    no branch on the test. Points of 4 columns (x, y, z, intensity: every lidar frame here) take
-    a loop of their own that copies the fourth column by name: with the loop over the remaining
-    columns the pass took 1.81 instead of 1.03 ms per KITTI sweep. The point's transform is
-    written out in both loops, and the general one is a function of its own: as an inlined
-    helper returning ``(a, b)``, or with both loops in one function, the 4-column loop took
-    1.72 ms again. Compiled once per machine (numba's cache)."""
+    no branch on the test. For points of 4 columns only, copied by name: with a loop over the
+    columns after z (any column count) the pass took 1.81 instead of 1.00 ms per KITTI sweep;
+    other widths take the numpy code. Compiled once per machine (numba's cache)."""
     import numba
 
     @numba.njit(cache=True, nogil=True)
-    def any_columns(p, flipped, c, s, factor, x0, x1, y0, y1, z0, z1, out):
-        n, m = p.shape
-        w = 0
-        for k in range(n):
-            x = np.float64(p[k, 0])
-            y = np.float64(p[k, 1])
-            if flipped:
-                y = -y
-            a = np.float32(c * x - s * y) * factor
-            b = np.float32(s * x + c * y) * factor
-            z = p[k, 2] * factor
-            out[w, 0] = a
-            out[w, 1] = b
-            out[w, 2] = z
-            for col in range(3, m):
-                out[w, col] = p[k, col]
-            w += (a >= x0) & (a < x1) & (b >= y0) & (b < y1) & (z >= z0) & (z < z1)
-        return w
-
-    @numba.njit(cache=True, nogil=True)
     def kernel(p, flipped, c, s, factor, x0, x1, y0, y1, z0, z1, out):
-        n, m = p.shape
-        if m != 4:
-            return any_columns(p, flipped, c, s, factor, x0, x1, y0, y1, z0, z1, out)
         w = 0
-        for k in range(n):  # any_columns' loop with the fourth column copied by name
+        for k in range(p.shape[0]):
             x = np.float64(p[k, 0])
             y = np.float64(p[k, 1])
             if flipped:

@@ -393,14 +393,12 @@ def fill_from_features_within(height, ft0, ft1, k2, out):
 
 @_njit
 def crop_rows(points, x0, x1, y0, y1, z0, z1, out):
-    """The rows of ``points`` (N, m) float32 inside ``[x0, x1) x [y0, y1) x [z0, z1)`` (float32
-    compares, NaN outside), in order, written to ``out[:n]`` (``out`` (>= N, m)); returns
+    """The rows of ``points`` (N, 4) float32 inside ``[x0, x1) x [y0, y1) x [z0, z1)`` (float32
+    compares, NaN outside), in order, written to ``out[:n]`` (``out`` (>= N, 4)); returns
     ``n``. Every row is written and the write position advances only for a kept one, so the
-    loop has no branch on the test. Points of 4 columns take a loop of their own that copies
-    the columns by name (as the flip / rotate / scale kernel of ``gadet.geometry.augment``): a
-    loop over the columns is several times slower."""
-    if points.shape[1] != 4:
-        return _crop_rows_any(points, x0, x1, y0, y1, z0, z1, out)
+    loop has no branch on the test. The columns are copied by name, as in the flip / rotate /
+    scale kernel of ``gadet.geometry.augment``: a loop over the columns is several times
+    slower."""
     w = 0
     for k in range(points.shape[0]):
         x = points[k, 0]
@@ -410,19 +408,5 @@ def crop_rows(points, x0, x1, y0, y1, z0, z1, out):
         out[w, 1] = y
         out[w, 2] = z
         out[w, 3] = points[k, 3]
-        w += (x >= x0) & (x < x1) & (y >= y0) & (y < y1) & (z >= z0) & (z < z1)
-    return w
-
-
-@_njit
-def _crop_rows_any(points, x0, x1, y0, y1, z0, z1, out):
-    """:func:`crop_rows` for any number of columns."""
-    w = 0
-    for k in range(points.shape[0]):
-        x = points[k, 0]
-        y = points[k, 1]
-        z = points[k, 2]
-        for col in range(points.shape[1]):
-            out[w, col] = points[k, col]
         w += (x >= x0) & (x < x1) & (y >= y0) & (y < y1) & (z >= z0) & (z < z1)
     return w

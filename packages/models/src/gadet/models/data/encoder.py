@@ -226,11 +226,12 @@ class FrameEncoder:
         (:func:`gadet.models.data._kernels.crop_rows`: the same comparisons, with the bounds as
         float32 as NumPy takes them, the kept rows written in order): about 0.5 against 1.2 ms
         for a compiled mask and ``np.compress``, and 2.1 ms for the six masks and
-        ``np.compress`` below, on a KITTI sweep. The result is then a view of the first rows of
-        a frame-sized buffer.
+        ``np.compress`` below, on a KITTI sweep (points of 4 columns; other widths take the
+        numpy code). The result is then a view of the first rows of a frame-sized buffer.
         """
         g = self.grid
-        if points.dtype == np.float32 and points.ndim == 2 and numba_enabled():
+        if (points.dtype == np.float32 and points.ndim == 2 and points.shape[1] == 4
+                and numba_enabled()):
             from gadet.models.data import _kernels  # imports numba
 
             out = np.empty(points.shape, np.float32)
