@@ -256,6 +256,25 @@ class LatticePlan:
     spans: tuple[np.ndarray, ...]
     corners: tuple[np.ndarray, ...]
 
+    def boxes_at(self, ground_z: np.ndarray) -> np.ndarray:
+        """(A, 7) float32: the anchors standing on the ground, ``z`` = ``ground_z`` at each
+        anchor's lattice point + ``h / 2`` (a new array).
+
+        Parameters
+        ----------
+        ground_z : ndarray of shape (L,), float32
+            The ground height under each lattice point, metres.
+        """
+        c, lx, ly, n_yaw = self.shape
+        if numba_enabled():
+            boxes = np.empty_like(self.boxes)
+            _compiled_boxes()(self.boxes, ground_z, self.half_height.reshape(-1), n_yaw, boxes)
+        else:
+            boxes = self.boxes.copy()
+            boxes.reshape(c, lx, ly, n_yaw, 7)[..., 2] = (
+                ground_z.reshape(1, lx, ly, 1) + self.half_height)
+        return boxes
+
     def keep(self, cell_counts: np.ndarray, min_points: int) -> np.ndarray:
         """(A,) bool: whether each footprint holds at least ``min_points`` of the counts.
 
@@ -384,13 +403,7 @@ def generate_anchors(
     # one z per lattice point, shared by every class and yaw: (Lx * Ly,) -> (C, Lx, Ly, Yaws)
     z = heights.reshape(-1).take(plan.lattice_cell)
     z = np.where(np.isnan(z), np.float32(fallback_ground_z_m), z)
-    c, lx, ly, n_yaw = plan.shape
-    if numba_enabled():
-        boxes = np.empty_like(plan.boxes)
-        _compiled_boxes()(plan.boxes, z, plan.half_height.reshape(-1), n_yaw, boxes)
-    else:
-        boxes = plan.boxes.copy()
-        boxes.reshape(c, lx, ly, n_yaw, 7)[..., 2] = z.reshape(1, lx, ly, 1) + plan.half_height
+    boxes = plan.boxes_at(z)
     class_index = plan.class_index.copy()
     if min_points > 0:
         if cell_counts is None:

@@ -20,9 +20,9 @@ per setting, shared by every frame) and, per frame, the ground height under each
 and the pruning mask (see :mod:`gadet.models.batch`); the surface is not filled: only the
 lattice points need heights in empty cells, and :func:`nearest_heights_at` finds the filled
 surface's value there without filling the grid; the points are binned once for the BEV and the
-anchor pruning; rows are cropped with ``np.compress``; and no array is copied that the frame
-does not need. The anchors, BEV and pruning are the same as the direct computation (the filled
-surface, :func:`gadet.geometry.anchors.generate_anchors`), bit for bit.
+anchor pruning; rows are cropped in one compiled pass (``crop_points``); and no array is
+copied that the frame does not need. The anchors, BEV and pruning are the same as the direct
+computation (the filled surface, :func:`gadet.geometry.anchors.generate_anchors`), bit for bit.
 """
 
 from __future__ import annotations
@@ -96,12 +96,7 @@ class EncodedFrame:
     def anchors(self) -> np.ndarray:
         """(A, 7) float32 boxes ``[x, y, z, l, w, h, yaw]``, ``z`` = ground height + ``h / 2``
         (a new array: the batch never holds these, see :meth:`gadet.models.batch.Anchors.boxes`)."""
-        plan = self.lattice
-        c, lx, ly, n_yaw = plan.shape
-        boxes = plan.boxes.copy()
-        boxes.reshape(c, lx, ly, n_yaw, 7)[..., 2] = (
-            self.anchor_ground_z.reshape(1, lx, ly, 1) + plan.half_height)
-        return boxes
+        return self.lattice.boxes_at(self.anchor_ground_z)
 
     @property
     def anchor_class(self) -> np.ndarray:
