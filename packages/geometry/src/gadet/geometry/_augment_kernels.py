@@ -231,3 +231,219 @@ def index_order(x, y, x0, y0, cell_m, n_a, n_b, order, starts):
             at += 1
             k += 1
         fill[c] = at
+
+
+# ---------------------------------------------------------------------------------------------
+# The placement loop (sample_ground_truth's tries of a chunk of database objects)
+# ---------------------------------------------------------------------------------------------
+
+#: :func:`place_chunk` ran to the end of the chunk or filled the quota.
+PLACE_DONE = 0
+#: A try passed the overlap test and needs the scene's point tests, which are not built yet.
+PLACE_NEED_SCENE = 1
+#: A try's overlap test is within ``separation_margin_m`` of touching: the caller decides it
+#: with the exact IoU.
+PLACE_UNSURE = 2
+
+_FOOTPRINT_MARGIN_M = 0.25  # augment.FOOTPRINT_MARGIN_M (asserted equal there)
+_MAX_BOTTOM_SEARCH_M = 0.5  # augment.MAX_BOTTOM_SEARCH_M
+_MIN_GROUND_POINTS = 3  # augment.MIN_GROUND_POINTS
+
+
+@numba.njit(cache=True, nogil=True)
+def _overlap_state(cand, c, s, taken, t_cos, t_sin, t_hx, t_hy, n_taken, margin):
+    """``augment._overlaps`` up to its exact IoU: 0 when ``cand`` is clear of every taken box,
+    1 when it surely overlaps one, 2 when some pair is within ``margin`` of touching and none
+    surely overlaps (the caller then clips polygons). The same float64 operations as
+    ``half_extents_bev`` and ``separation_bev``."""
+    ac = abs(c)
+    as_ = abs(s)
+    chx = 0.5 * (cand[3] * ac + cand[4] * as_)
+    chy = 0.5 * (cand[3] * as_ + cand[4] * ac)
+    unsure = False
+    for j in range(n_taken):
+        if not (abs(cand[0] - taken[j, 0]) < chx + t_hx[j]
+                and abs(cand[1] - taken[j, 1]) < chy + t_hy[j]):
+            continue
+        gap = _separation(cand, c, s, taken[j], t_cos[j], t_sin[j])
+        if gap < -margin:
+            return 1
+        if gap <= margin:
+            unsure = True
+    return 2 if unsure else 0
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _axis_gap(a, ca, sa, b, cb, sb, dx, dy, ux, uy):
+    half_a = 0.5 * (a[3] * abs(ca * ux + sa * uy) + a[4] * abs(-sa * ux + ca * uy))
+    half_b = 0.5 * (b[3] * abs(cb * ux + sb * uy) + b[4] * abs(-sb * ux + cb * uy))
+    return abs(dx * ux + dy * uy) - half_a - half_b
+
+
+@numba.njit(cache=True, nogil=True)
+def _separation(a, ca, sa, b, cb, sb):
+    """``boxes.separation_bev(a, b[None])[0]`` with the yaws' ``np.cos`` and ``np.sin`` given."""
+    dx = b[0] - a[0]
+    dy = b[1] - a[1]
+    gap = -np.inf
+    gap = max(gap, _axis_gap(a, ca, sa, b, cb, sb, dx, dy, ca, sa))
+    gap = max(gap, _axis_gap(a, ca, sa, b, cb, sb, dx, dy, -sa, ca))
+    gap = max(gap, _axis_gap(a, ca, sa, b, cb, sb, dx, dy, cb, sb))
+    gap = max(gap, _axis_gap(a, ca, sa, b, cb, sb, dx, dy, -sb, cb))
+    return gap
+
+
+@numba.njit(cache=True, nogil=True)
+def _span(lo, hi, origin, cell_m, n, margin):
+    """``_PointIndex._span``: the index cells (inclusive) that ``[lo, hi]`` reads."""
+    a0 = min(max(math.floor((lo - margin - origin) / cell_m), 0), n - 1)
+    a1 = min(max(math.floor((hi + margin - origin) / cell_m), 0), n - 1)
+    return a0, a1
+
+
+@numba.njit(cache=True, nogil=True)
+def _query(box, c, s, want_ground, first_only, order, starts, ix_x0, ix_y0, ix_cell, n_a, n_b,
+           span_margin, xyz, is_ground, out_z):
+    """``_Scene.z_inside(box, ground=want_ground, first_only=...)``: its ``_kernel_query``
+    arguments computed here (the same float64 arithmetic), then :func:`box_points`."""
+    r = 0.5 * math.hypot(box[3], box[4]) + 1e-3
+    rx = 0.5 * (box[3] * abs(c) + box[4] * abs(s))
+    ry = 0.5 * (box[3] * abs(s) + box[4] * abs(c))
+    a0, a1 = _span(box[0] - rx, box[0] + rx, ix_x0, ix_cell, n_a, span_margin)
+    b0, b1 = _span(box[1] - ry, box[1] + ry, ix_y0, ix_cell, n_b, span_margin)
+    return box_points(order, starts, n_b, a0, a1, b0, b1, xyz, is_ground, want_ground,
+                      np.float32(box[0]), np.float32(box[1]), np.float32(r), box, c, s,
+                      first_only, out_z)
+
+
+@numba.njit(cache=True, nogil=True)
+def _percentile(zs, n, q):
+    """``augment._percentiles`` of the sorted ``zs[:n]`` at one ``q`` (NumPy's linear method)."""
+    v = (n - 1) * (q / 100.0)
+    if v >= n - 1:
+        return np.float64(zs[n - 1])
+    i = math.floor(v)
+    g = v - i
+    a = zs[i]
+    b = zs[i + 1]
+    d = np.float64(b - a)  # the float32 difference, as NumPy's lerp takes it
+    if g >= 0.5:
+        return np.float64(b) - d * (1 - g)
+    return np.float64(a) + d * g
+
+
+@numba.njit(cache=True, nogil=True)
+def place_chunk(cands, z0, cos, sin, k0, t0, t0_clear, need, placed, taken, t_cos, t_sin,
+                t_hx, t_hy, n_taken, scene_ready, order, starts, ix_x0, ix_y0, ix_cell, n_a,
+                n_b, span_margin, xyz, is_ground, z_buf, max_range_m, separation_margin,
+                column, box, fit_t, fit_bottom, counts):
+    """``sample_ground_truth``'s loop over one chunk of database objects, compiled.
+
+    Object ``k`` of the chunk tries its candidates ``cands[k]`` in order and takes the first
+    that fits (``augment._test_try``: footprint height ``z0`` finite, no overlap, a bottom
+    height from the ground points, no non-ground point inside); a placed box joins ``taken``
+    at once, so the next tries see it. The loop stops when ``placed`` reaches ``need``.
+
+    Parameters
+    ----------
+    cands : ndarray of shape (C, T, 7), float64
+        The chunk's candidate boxes (no z yet).
+    z0, cos, sin : ndarray of shape (C, T), float64
+        Footprint heights (NaN: not all ground) and ``np.cos``, ``np.sin`` of the yaws.
+    k0, t0 : int
+        Where to start (0, 0, or where an earlier call returned).
+    t0_clear : bool
+        The try ``(k0, t0)`` is known to be clear of every taken box (the caller decided it).
+    need, placed : int
+        The class's quota left at the chunk's start, and how many it placed so far.
+    taken, t_cos, t_sin, t_hx, t_hy : ndarray of shape (>= n_taken + C, ...), float64
+        The boxes nothing may overlap, their yaws' cos and sin and ``half_extents_bev``; a
+        placed box is appended (row ``n_taken``).
+    n_taken : int
+    scene_ready : bool
+        The scene's labels and index exist (else the call returns ``PLACE_NEED_SCENE`` before
+        the first point test).
+    order, starts, ix_x0, ix_y0, ix_cell, n_a, n_b, span_margin :
+        The scene's ``_PointIndex`` and ``_SPAN_MARGIN_M``.
+    xyz, is_ground : ndarray of shape (N, >= 3) float32 and (N,) bool
+    z_buf : ndarray of shape (>= N,), float32
+        Scratch.
+    max_range_m, separation_margin : float
+    column, box : ndarray of shape (7,), float64
+        Scratch.
+    fit_t, fit_bottom : ndarray of shape (C,)
+        Out: the try each object placed and its bottom height (the caller sets ``fit_t`` to -1,
+        none, before the first call).
+    counts : ndarray of shape (4,), int64
+        In and out: the rejections ("ground", "overlap", "occupied") and the tries tested.
+
+    Returns
+    -------
+    status, k, t, placed, n_taken : int
+        ``PLACE_DONE`` (``k``: objects used), or where a ``PLACE_NEED_SCENE`` or ``PLACE_UNSURE``
+        stopped (call again from ``(k, t)`` once the caller has acted).
+    """
+    n_obj, n_try = z0.shape
+    for k in range(k0, n_obj):
+        if placed >= need:
+            return PLACE_DONE, k, 0, placed, n_taken
+        for t in range(t0 if k == k0 else 0, n_try):
+            if not math.isfinite(z0[k, t]):
+                counts[0] += 1
+                counts[3] += 1
+                continue
+            cand = cands[k, t]
+            c = cos[k, t]
+            s = sin[k, t]
+            if not (t0_clear and k == k0 and t == t0):
+                state = _overlap_state(cand, c, s, taken, t_cos, t_sin, t_hx, t_hy, n_taken,
+                                       separation_margin)
+                if state == 1:
+                    counts[1] += 1
+                    counts[3] += 1
+                    continue
+                if state == 2:
+                    return PLACE_UNSURE, k, t, placed, n_taken
+            if not scene_ready:
+                return PLACE_NEED_SCENE, k, t, placed, n_taken
+            counts[3] += 1
+            # the box bottom (augment._bottom_height)
+            for q in range(7):
+                column[q] = cand[q]
+            column[3] += 2 * _FOOTPRINT_MARGIN_M
+            column[4] += 2 * _FOOTPRINT_MARGIN_M
+            column[2] = z0[k, t]
+            column[5] = 2.0 * _MAX_BOTTOM_SEARCH_M
+            n = _query(column, c, s, True, False, order, starts, ix_x0, ix_y0, ix_cell, n_a,
+                       n_b, span_margin, xyz, is_ground, z_buf)
+            if n < _MIN_GROUND_POINTS:
+                counts[0] += 1
+                continue
+            zs = z_buf[:n]
+            zs.sort()
+            lo = _percentile(zs, n, 10.0)
+            bottom = _percentile(zs, n, 50.0)
+            hi = _percentile(zs, n, 90.0)
+            if not hi - lo <= max_range_m:
+                counts[0] += 1
+                continue
+            # free of non-ground points (augment._test_try's occupancy test)
+            for q in range(7):
+                box[q] = cand[q]
+            box[2] = bottom + cand[5] / 2
+            if _query(box, c, s, False, True, order, starts, ix_x0, ix_y0, ix_cell, n_a, n_b,
+                      span_margin, xyz, is_ground, z_buf) > 0:
+                counts[2] += 1
+                continue
+            fit_t[k] = t
+            fit_bottom[k] = bottom
+            for q in range(7):
+                taken[n_taken, q] = box[q]
+            t_cos[n_taken] = c
+            t_sin[n_taken] = s
+            t_hx[n_taken] = 0.5 * (box[3] * abs(c) + box[4] * abs(s))
+            t_hy[n_taken] = 0.5 * (box[3] * abs(s) + box[4] * abs(c))
+            n_taken += 1
+            placed += 1
+            break
+    return PLACE_DONE, n_obj, 0, placed, n_taken

@@ -372,6 +372,10 @@ _SPAN_MARGIN_M = 1e-3
 #: 1.35x faster than 2 m on the 9 KITTI sweeps, and 0.5 m is slower again (17.2 against 12.1 ms
 #: per frame: four times the cells to count and to walk). The same placements either way.
 _INDEX_CELL_M = 1.0
+#: :meth:`_Scene.compiled_arrays` before the scene is prepared: arrays of the right types that
+#: the kernel never reads.
+_NO_SCENE = (np.zeros(0, np.int64), np.zeros(2, np.int64), 0.0, 0.0, 1.0, 1, 1, _SPAN_MARGIN_M,
+             np.zeros((0, 3), np.float32), np.zeros(0, bool), np.zeros(0, np.float32))
 
 
 @dataclass(frozen=True)
@@ -474,6 +478,26 @@ class _Scene:
         self._ground = ground
         self._tolerance_m = tolerance_m
         self._ready = False
+
+    @property
+    def ready(self) -> bool:
+        """Whether the labels and the point index are built."""
+        return self._ready
+
+    def prepare(self) -> None:
+        """Build the labels and the point index (done at the first query otherwise)."""
+        if not self._ready:
+            self._prepare()
+
+    def compiled_arrays(self) -> tuple:
+        """The scene's arguments of :func:`_augment_kernels.place_chunk`: ``(order, starts,
+        x0, y0, cell_m, n_a, n_b, span_margin, xyz, is_ground)``, empty ones of the same types
+        before :meth:`prepare` (the kernel reads none of them then), then ``z_buf``."""
+        if not self._ready:
+            return _NO_SCENE
+        ix = self.index
+        return (ix.order, ix.starts, float(ix.x0), float(ix.y0), float(ix.cell_m), ix.n_a,
+                ix.n_b, _SPAN_MARGIN_M, self.xyz, self.is_ground, self._z_buffer)
 
     def _prepare(self) -> None:
         p = self._points
@@ -590,40 +614,128 @@ def _overlaps(cand: np.ndarray, taken: np.ndarray, hx: np.ndarray, hy: np.ndarra
 
 
 def _test_try(
-    scene: _Scene, cand: np.ndarray, z0: float, taken: np.ndarray,
-    taken_half: tuple[np.ndarray, np.ndarray], *, max_range_m: float,
+    scene: _Scene, cand: np.ndarray, z0: float, taken: _Taken, *, max_range_m: float,
 ) -> tuple[str | None, float]:
     """Why one try fails (``"ground"``, ``"overlap"`` or ``"occupied"``, module docstring steps
     2 to 4), or ``None`` and the bottom height where it fits. ``cand`` (7,) has no z yet and is
     only read."""
     if not np.isfinite(z0):
         return "ground", float("nan")
-    if _overlaps(cand, taken, *taken_half):
+    if taken.overlaps(cand):
         return "overlap", float("nan")
     bottom = _bottom_height(scene, cand, float(z0), max_range_m=max_range_m)
     if not np.isfinite(bottom):
         return "ground", float("nan")
-    box = cand.copy()
-    box[2] = bottom + cand[5] / 2
-    if len(scene.z_inside(box, ground=False, first_only=True)):
+    if len(scene.z_inside(_standing(cand, bottom), ground=False, first_only=True)):
         return "occupied", float("nan")
     return None, bottom
 
 
 def _place_object(
-    scene: _Scene, cands: np.ndarray, z0: np.ndarray, taken: np.ndarray,
-    taken_half: tuple[np.ndarray, np.ndarray], rejected: dict, *, max_range_m: float,
+    scene: _Scene, cands: np.ndarray, z0: np.ndarray, taken: _Taken, rejected: dict, *,
+    max_range_m: float,
 ) -> tuple[int, float, int]:
     """The first of one object's tries ``cands`` (T, 7), with footprint heights ``z0`` (T,),
     that fits (:func:`_test_try`): ``(t, bottom, tries tested)``, ``t = -1`` when none does;
     ``rejected`` counts the reasons of the others."""
     for t in range(len(cands)):
-        reason, bottom = _test_try(scene, cands[t], z0[t], taken, taken_half,
-                                   max_range_m=max_range_m)
+        reason, bottom = _test_try(scene, cands[t], z0[t], taken, max_range_m=max_range_m)
         if reason is None:
             return t, bottom, t + 1
         rejected[reason] += 1
     return -1, float("nan"), len(cands)
+
+
+class _Taken:
+    """The boxes a candidate may not overlap (the scene's, then each placed one), with what the
+    overlap test reads of them, in arrays of a fixed capacity filled in place.
+
+    ``cos``, ``sin``: NumPy's of the yaws; ``hx``, ``hy``: :func:`half_extents_bev`.
+    """
+
+    def __init__(self, boxes: np.ndarray, capacity: int) -> None:
+        n = len(boxes)
+        cap = n + max(int(capacity), 0)
+        self.boxes = np.zeros((cap, 7))
+        self.cos, self.sin = np.zeros(cap), np.zeros(cap)
+        self.hx, self.hy = np.zeros(cap), np.zeros(cap)
+        self.n = 0
+        self._put(np.asarray(boxes, np.float64).reshape(-1, 7))
+
+    def _put(self, rows: np.ndarray) -> None:
+        at, n = self.n, len(rows)
+        self.boxes[at : at + n] = rows
+        self.cos[at : at + n], self.sin[at : at + n] = np.cos(rows[:, 6]), np.sin(rows[:, 6])
+        self.hx[at : at + n], self.hy[at : at + n] = half_extents_bev(rows)
+        self.n = at + n
+
+    def add(self, box: np.ndarray) -> None:
+        """Append one placed box (7,)."""
+        self._put(box[None])
+
+    def overlaps(self, cand: np.ndarray) -> bool:
+        """:func:`_overlaps` of ``cand`` (7,) with every box so far."""
+        n = self.n
+        return _overlaps(cand, self.boxes[:n], self.hx[:n], self.hy[:n])
+
+
+def _place_chunk_compiled(
+    scene: _Scene, cands: np.ndarray, z0: np.ndarray, need: int, taken: _Taken,
+    rejected: dict, *, max_range_m: float,
+) -> tuple[int, int, np.ndarray, np.ndarray]:
+    """The placement loop of one chunk of objects (:func:`_place_object` per object until
+    ``need`` are placed) in one compiled call, :func:`_augment_kernels.place_chunk`; the same
+    tests in the same order, so the same placements.
+
+    The kernel hands two things back to Python: the first point test (the scene's labels and
+    index are then built, as lazily as before) and a pair of boxes within 1 mm of touching
+    (:func:`_overlaps` decides it with the exact IoU). Placed boxes are added to ``taken``.
+
+    Returns
+    -------
+    used : int
+        Objects of the chunk visited.
+    n_tries : int
+    fit_t, fit_bottom : ndarray of shape (C,)
+        The try each object placed (-1 for none) and its box bottom.
+    """
+    from gadet.geometry import _augment_kernels as kernels  # imports numba
+
+    cos, sin = np.cos(cands[..., 6]), np.sin(cands[..., 6])
+    fit_t = np.full(len(cands), -1, np.int64)
+    fit_bottom = np.full(len(cands), np.nan)
+    counts = np.zeros(4, np.int64)
+    column, box = np.empty(7), np.empty(7)
+    k = t = placed = 0
+    clear = False
+    while True:
+        ready = scene.ready
+        status, k, t, placed, taken.n = kernels.place_chunk(
+            cands, z0, cos, sin, k, t, clear, need, placed, taken.boxes, taken.cos, taken.sin,
+            taken.hx, taken.hy, taken.n, ready, *scene.compiled_arrays(), float(max_range_m),
+            _SEPARATION_MARGIN_M, column, box, fit_t, fit_bottom, counts,
+        )
+        if status == kernels.PLACE_DONE:
+            break
+        if status == kernels.PLACE_NEED_SCENE:
+            scene.prepare()
+            clear = True  # (k, t) passed the overlap test
+        elif taken.overlaps(cands[k, t]):  # PLACE_UNSURE: the exact IoU decides
+            counts[1] += 1
+            counts[3] += 1
+            t, clear = t + 1, False
+        else:
+            clear = True
+    for key, c in zip(("ground", "overlap", "occupied"), counts[:3], strict=True):
+        rejected[key] += int(c)
+    return k, int(counts[3]), fit_t, fit_bottom
+
+
+def _standing(cand: np.ndarray, bottom: float) -> np.ndarray:
+    """A copy of the box ``cand`` (7,) with its bottom at ``bottom``."""
+    box = cand.copy()
+    box[2] = bottom + cand[5] / 2
+    return box
 
 
 def _rotate_boxes(box: np.ndarray, angles: np.ndarray) -> np.ndarray:
@@ -736,8 +848,8 @@ def sample_ground_truth(
     placed_index: list[int] = []
     rotations: list[float] = []
     heights: list[float] = []
-    taken = b.astype(np.float64)
-    taken_half = half_extents_bev(taken)
+    compiled = numba_enabled()
+    taken = _Taken(b, sum(max(int(v), 0) for v in quotas.values()))
     n_tries = 0
     rejected = {"ground": 0, "overlap": 0, "occupied": 0}
     db_sizes = np.array([len(x) for x in database_points], np.int64)
@@ -766,26 +878,32 @@ def sample_ground_truth(
             all_z0 = _local_ground_many(
                 ground, all_cands, step_m=footprint_step_m, max_range_m=max_ground_range_m
             )
-            used = 0
-            for i, cands, z0, turn in zip(chunk, all_cands, all_z0, angles, strict=True):
-                if placed_cls >= need:
-                    break
-                used += 1
-                t, bottom, tested = _place_object(
-                    scene, cands, z0, taken, taken_half, rejected, max_range_m=max_ground_range_m
-                )
+            if compiled:
+                used, tested, fit_t, fit_bottom = _place_chunk_compiled(
+                    scene, all_cands, all_z0, need - placed_cls, taken, rejected,
+                    max_range_m=max_ground_range_m)
                 n_tries += tested
-                if t < 0:
-                    continue
-                cand = cands[t].copy()
-                cand[2] = bottom + cand[5] / 2
-                placed_boxes.append(cand)
-                placed_index.append(int(i))
-                rotations.append(float(turn[t]))
+                fits = [(k, int(fit_t[k]), float(fit_bottom[k]))
+                        for k in np.flatnonzero(fit_t[:used] >= 0)]
+            else:
+                used, fits = 0, []
+                for k in range(len(chunk)):
+                    if placed_cls + len(fits) >= need:
+                        break
+                    used += 1
+                    t, bottom, tested = _place_object(
+                        scene, all_cands[k], all_z0[k], taken, rejected,
+                        max_range_m=max_ground_range_m)
+                    n_tries += tested
+                    if t >= 0:
+                        fits.append((k, t, bottom))
+                        taken.add(_standing(all_cands[k, t], bottom))
+            for k, t, bottom in fits:
+                placed_boxes.append(_standing(all_cands[k, t], bottom))
+                placed_index.append(int(chunk[k]))
+                rotations.append(float(angles[k, t]))
                 heights.append(bottom)
-                taken = np.vstack([taken, cand[None]])
-                taken_half = half_extents_bev(taken)
-                placed_cls += 1
+            placed_cls += len(fits)
             pos += used
             if used < len(chunk):
                 # the quota filled inside the chunk: draw again only what was used, so that the
