@@ -562,3 +562,49 @@ def test_copy_false_returns_the_input_only_when_nothing_is_pasted():
     new, *_ = sample_ground_truth(points, boxes, names, ground, db_pts, db_boxes, db_names,
                                   quotas={"Car": 5}, **kw)
     assert new is not points and not np.shares_memory(new, points)
+
+
+@pytest.mark.parametrize("gap_m", [-1e-4, 0.0, 5e-4])
+def test_boxes_within_a_millimetre_of_touching_get_the_exact_iou(gap_m, monkeypatch):
+    """A candidate beside a scene box, ``gap_m`` apart (negative: overlapping), is within the
+    separating-axis margin (when its extents overlap): the compiled placement loop hands the
+    pair back to the exact IoU, and places what the numpy loop places."""
+    pytest.importorskip("numba")
+    import gadet.geometry.augment as aug
+    from gadet.geometry import _jit
+
+    points, _, _ = sloped_scene()
+    ground = estimate_ground_surface(points, BevGrid(x_min_m=-30, x_max_m=30, cell_size_m=0.2))
+    # the candidate lands at (10, ~1e-8) with a yaw of ~1e-9: it spans y -1 .. 1
+    boxes = np.array([[10.0, 2.0 + gap_m, plane_z(10.0) + 0.75, 4.0, 2.0, 1.5, 0.0]], np.float32)
+    db = ([box_surface_points(4.0, 2.0, 1.5)], np.array([[10.0, 0, -1, 4.0, 2.0, 1.5, 0]]),
+          ("Car",))
+    exact = aug._overlaps
+    calls = []
+    monkeypatch.setattr(aug, "_overlaps", lambda *a: calls.append(1) or exact(*a))
+    runs = []
+    for enabled in ("1", "0"):
+        monkeypatch.setenv("GADET_NUMBA", enabled)
+        _jit.numba_enabled.cache_clear()
+        try:
+            runs.append(sample_ground_truth(
+                points, boxes, ("Car",), ground, *db, quotas={"Car": 2}, min_points=1,
+                rng=np.random.default_rng(0), tries_per_object=3,
+                azimuth_range_rad=(-1e-9, 1e-9)))
+        finally:
+            monkeypatch.delenv("GADET_NUMBA")
+            _jit.numba_enabled.cache_clear()
+        if enabled == "1":
+            # the compiled loop handed the pair to the exact test; 0.5 mm apart, the axis-aligned
+            # extents (these boxes' own, at yaw ~0) already tell them apart
+            assert bool(calls) == (gap_m <= 0)
+    (p, b, _, par), (p_np, b_np, _, par_np) = runs
+    np.testing.assert_array_equal(p, p_np)
+    np.testing.assert_array_equal(b, b_np)
+    assert (par.n_tries, par.n_rejected) == (par_np.n_tries, par_np.n_rejected)
+    if gap_m < 0:
+        assert len(par.names) == 0 and par.n_rejected["overlap"] == par.n_tries == 3
+    elif gap_m > 0:
+        assert len(par.names) == 1 and par.n_tries == 1
+    else:  # touching within ~1e-8 m: each try's IoU is 0 or a sliver, by the exact test
+        assert par.n_tries == par.n_rejected["overlap"] + len(par.names)
