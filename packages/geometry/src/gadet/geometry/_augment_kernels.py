@@ -20,6 +20,7 @@ import numba
 import numpy as np
 
 from gadet.geometry._ground_kernels import _bits, height_of
+from gadet.geometry._jit import kernel_jit
 
 
 @numba.njit(cache=True, nogil=True)
@@ -447,3 +448,38 @@ def place_chunk(cands, z0, cos, sin, k0, t0, t0_clear, need, placed, taken, t_co
             placed += 1
             break
     return PLACE_DONE, n_obj, 0, placed, n_taken
+
+
+# ---------------------------------------------------------------------------------------------
+# The assembled frame (sample_ground_truth's kept scene rows, then each pasted object)
+# ---------------------------------------------------------------------------------------------
+
+
+@kernel_jit()
+def copy_unmarked(p, mark, out):
+    """The rows of ``p`` (N, 4) float32 whose ``mark`` is False, in order, into ``out``; returns
+    how many (``np.take(p, np.flatnonzero(~mark), axis=0)`` without the index array)."""
+    n = 0
+    for k in range(p.shape[0]):
+        if mark[k]:
+            continue
+        out[n, 0] = p[k, 0]
+        out[n, 1] = p[k, 1]
+        out[n, 2] = p[k, 2]
+        out[n, 3] = p[k, 3]
+        n += 1
+    return n
+
+
+@kernel_jit()
+def to_scene_rows(obj, bx, by, bz, c, s, out):
+    """``augment._to_scene``: box-frame points ``obj`` (n, 4) float32 turned by the yaw (``c``,
+    ``s``: NumPy's cos and sin) and moved to ``(bx, by, bz)``, into ``out`` (n, 4) float32; the
+    same float64 operations in the same order, then rounded to float32."""
+    for k in range(obj.shape[0]):
+        x = np.float64(obj[k, 0])
+        y = np.float64(obj[k, 1])
+        out[k, 0] = np.float32(bx + c * x - s * y)
+        out[k, 1] = np.float32(by + s * x + c * y)
+        out[k, 2] = np.float32(bz + np.float64(obj[k, 2]))
+        out[k, 3] = obj[k, 3]

@@ -738,6 +738,28 @@ def _standing(cand: np.ndarray, bottom: float) -> np.ndarray:
     return box
 
 
+def _assemble_compiled(
+    p: np.ndarray, remove: np.ndarray, objects: list[np.ndarray], boxes: list[np.ndarray],
+    out: np.ndarray,
+) -> None:
+    """``out`` (n_kept + n_added, 4) float32: the rows of ``p`` (N, 4) float32 not in
+    ``remove``, then each object's points :func:`_to_scene` in its box (the same values), in
+    compiled loops (:func:`_augment_kernels.copy_unmarked`, :func:`~_augment_kernels.to_scene_rows`)
+    instead of a mask, an index array, ``take`` and a NumPy pass per object."""
+    from gadet.geometry import _augment_kernels  # imports numba
+
+    at = _augment_kernels.copy_unmarked(p, remove, out)
+    for obj, box in zip(objects, boxes, strict=True):
+        rows = np.ascontiguousarray(obj, np.float32)
+        if rows.shape[1] != 4:
+            _to_scene(rows, box, out=out[at : at + len(rows)])
+        else:
+            _augment_kernels.to_scene_rows(rows, float(box[0]), float(box[1]), float(box[2]),
+                                           float(np.cos(box[6])), float(np.sin(box[6])),
+                                           out[at : at + len(rows)])
+        at += len(rows)
+
+
 def _rotate_boxes(box: np.ndarray, angles: np.ndarray) -> np.ndarray:
     """(T, 7): ``box`` (7,) turned about the sensor's z axis by each angle."""
     out = np.repeat(box[None].astype(np.float64), len(angles), axis=0)
@@ -923,17 +945,20 @@ def sample_ground_truth(
         n_kept = len(p) - n_removed
         n_added = sum(len(x) for x in objects)
         out_points = np.empty((n_kept + n_added, p.shape[1]), np.float32)
-        if p.dtype == np.float32:
+        if compiled and p.dtype == np.float32 and p.shape[1] == 4:
+            _assemble_compiled(p, remove, objects, placed_boxes, out_points)
+        elif p.dtype == np.float32:
             # take with mode="clip" (the indices are in range) writes into ``out`` directly;
             # compress or take with out= and the default mode="raise" go through a buffer,
             # 2.4x slower (0.9 against 0.38 ms for a 120k-point sweep)
             np.take(p, np.flatnonzero(~remove), axis=0, out=out_points[:n_kept], mode="clip")
         else:
             out_points[:n_kept] = np.compress(~remove, p, axis=0)
-        at = n_kept
-        for obj, box in zip(objects, placed_boxes, strict=True):
-            _to_scene(obj, box, out=out_points[at : at + len(obj)])
-            at += len(obj)
+        if not (compiled and p.dtype == np.float32 and p.shape[1] == 4):
+            at = n_kept
+            for obj, box in zip(objects, placed_boxes, strict=True):
+                _to_scene(obj, box, out=out_points[at : at + len(obj)])
+                at += len(obj)
     else:
         out_points = p.astype(np.float32, copy=copy)
         n_removed = n_added = 0
