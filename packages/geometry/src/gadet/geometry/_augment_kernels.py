@@ -118,7 +118,9 @@ def footprint_ground(cx, cy, cos, sin, u, v, starts, max_range_m, x0, y0, inv_ce
     -----
     A sample's position is ``(x + c u) - s v`` and ``(y + s u) + c v`` in float64, as NumPy
     evaluates ``x + c * u - s * v``; its height is float32, widened exactly, so max and min are
-    NumPy's. A NaN sample makes NumPy's max - min NaN (not <= the range): here, not flat.
+    NumPy's. A NaN sample makes NumPy's max - min NaN (not <= the range): here, not flat. The
+    scan stops at the first sample that decides the answer (a non-finite height, or a spread
+    already above the range, which later samples can only widen), since most candidates fail.
     """
     bx = _bits(np.float32(n_x))
     by = _bits(np.float32(n_y))
@@ -130,17 +132,22 @@ def footprint_ground(cx, cy, cos, sin, u, v, starts, max_range_m, x0, y0, inv_ce
             c = cos[k, t]
             s = sin[k, t]
             centre = np.float64(height_of(x, y, x0, y0, inv_cell, bx, by, height))
+            out[k, t] = np.nan
+            if not math.isfinite(centre):
+                continue
             lo = np.inf
             hi = -np.inf
-            finite = True
+            ok = True
             for q in range(starts[k], starts[k + 1]):
                 h = np.float64(height_of(x + c * u[q] - s * v[q], y + s * u[q] + c * v[q],
                                          x0, y0, inv_cell, bx, by, height))
-                finite &= math.isfinite(h)
                 lo = min(lo, h)
                 hi = max(hi, h)
-            ok = finite and math.isfinite(centre) and hi - lo <= max_range_m
-            out[k, t] = centre if ok else np.nan
+                if not (math.isfinite(h) and hi - lo <= max_range_m):
+                    ok = False  # NaN, or already too uneven: the whole footprint fails too
+                    break
+            if ok:
+                out[k, t] = centre
 
 
 @numba.njit(cache=True, nogil=True)
