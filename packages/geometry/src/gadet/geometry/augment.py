@@ -397,12 +397,23 @@ class _PointIndex:
     n_b: int
 
     @staticmethod
-    def build(x: np.ndarray, y: np.ndarray) -> _PointIndex:
-        """Index points by their (finite) coordinates ``x``, ``y`` (N,)."""
+    def build(
+        x: np.ndarray, y: np.ndarray, region: tuple[float, float, float, float] | None = None
+    ) -> _PointIndex:
+        """Index points by their (finite) coordinates ``x``, ``y`` (N,).
+
+        ``region`` ``(x_lo, y_lo, x_hi, y_hi)``, metres: the cells cover it instead of the
+        points' bounds (which then need no pass over the points). Points outside lie in the edge
+        cells, as every point beyond the cells does, so a query anywhere still reads every point
+        it may take; a region where the queries fall only keeps the edge cells light.
+        """
         compiled = numba_enabled() and x.dtype == y.dtype == np.float32
         if compiled:
             from gadet.geometry import _augment_kernels  # imports numba
-
+        if region is not None:
+            found = True
+            x_lo, y_lo, x_hi, y_hi = (float(v) for v in region)
+        elif compiled:
             found, *bounds = _augment_kernels.finite_bounds(x, y)
             x_lo, y_lo, x_hi, y_hi = (float(v) for v in bounds)
         else:
@@ -464,6 +475,17 @@ class _PointIndex:
         return a0, a1
 
 
+def _query_region(ground) -> tuple[float, float, float, float] | None:
+    """Where GT sampling's point queries fall on ``ground``, or None for anywhere: on a
+    :class:`~gadet.geometry.ground.GroundSurface`, a box's footprint samples (its edges
+    included) must all lie in the surface's grid, so every query (the box, or its footprint grown
+    by ``FOOTPRINT_MARGIN_M``) lies within the grid grown by that margin; 1 m is taken."""
+    if not isinstance(ground, GroundSurface):
+        return None
+    g = ground.grid
+    return g.x_min_m - 1.0, g.y_min_m - 1.0, g.x_max_m + 1.0, g.y_max_m + 1.0
+
+
 class _Scene:
     """The scene's point tests of :func:`sample_ground_truth`, prepared at the first use.
 
@@ -507,7 +529,7 @@ class _Scene:
         else:
             self.xyz = np.ascontiguousarray(p[:, :3], dtype=np.float32)
         self.x32, self.y32 = self.xyz[:, 0], self.xyz[:, 1]
-        self.index = _PointIndex.build(self.x32, self.y32)
+        self.index = _PointIndex.build(self.x32, self.y32, _query_region(self._ground))
         self._z_buffer = np.empty(len(p), np.float32)  # the compiled queries' output
         self._ready = True
 
