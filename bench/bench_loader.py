@@ -89,7 +89,7 @@ def stage_split(
     from gadet.geometry import augment as aug
     from gadet.geometry.bev import bev_features_and_counts
     from gadet.models.data import collate, decode_sample
-    from gadet.models.data.augment import bridge_ring_gaps
+    from gadet.models.data.augment import ring_gap_cells
     from gadet.models.data.encoder import EncodedFrame
     from gadet.models.data.stream import tar_samples
 
@@ -113,10 +113,10 @@ def stage_split(
         points, boxes, names = f.points, f.boxes, f.names
         if s is not None and db is not None:
             ground = enc.ground_model(enc.crop_points(points), rng=rng, filled=False)
-            ground = bridge_ring_gaps(ground, s.gt_ground_gap_m)
             points, boxes, names, sampled = aug.sample_ground_truth(
                 points, boxes, names, ground, db.points, db.boxes, db.names,
-                quotas=dict(s.gt_samples), min_points=s.gt_min_points, rng=rng, copy=False)
+                quotas=dict(s.gt_samples), min_points=s.gt_min_points, rng=rng,
+                bridge_cells=ring_gap_cells(ground, s.gt_ground_gap_m), copy=False)
             pasted.append(len(sampled.names))
         t2 = time.perf_counter()
         if s is not None:  # the stream's call: flip, rotation and scale, cropped in one pass

@@ -6,7 +6,7 @@ import pytest
 from gadet.geometry import _jit
 from gadet.geometry.augment import _Scene
 from gadet.geometry.grid import BevGrid
-from gadet.geometry.ground import estimate_ground_surface
+from gadet.geometry.ground import GroundSurface, estimate_ground_surface
 
 KITTI = "../shared/data/kitti_object/training/velodyne/000002.bin"
 
@@ -106,3 +106,57 @@ def test_compiled_footprint_test_is_the_numpy_one(monkeypatch, repo_root):
             _jit.numba_enabled.cache_clear()
     np.testing.assert_array_equal(runs["0"], runs["1"])
     assert 0 < np.isfinite(runs["1"]).sum() < n_obj * n_try  # both outcomes occur
+
+
+def test_footprint_test_through_the_bridge_is_the_filled_surfaces(monkeypatch, repo_root):
+    """Read through a _Bridge (cell by cell), the unfilled surface gives the footprint test of
+    the surface filled 5 cells (GroundSurface.fill): the same centres, NaN at the same
+    candidates."""
+    pytest.importorskip("numba")
+    from gadet.geometry.augment import _Bridge, _local_ground_many
+
+    pts = np.fromfile(repo_root / KITTI, np.float32).reshape(-1, 4)
+    ground = estimate_ground_surface(pts, BevGrid(cell_size_m=0.2))
+    rng = np.random.default_rng(6)
+    n_obj, n_try = 12, 8
+    cands = np.zeros((n_obj, n_try, 7))
+    cands[:, :, :2] = rng.uniform(-20, 20, (n_obj, n_try, 2))
+    cands[:, :, 3:6] = rng.uniform([0.5, 0.5, 1.0], [5.0, 2.5, 2.0], (n_obj, 1, 3))
+    cands[:, :, 6] = rng.uniform(-np.pi, np.pi, (n_obj, n_try))
+    monkeypatch.setenv("GADET_NUMBA", "1")
+    _jit.numba_enabled.cache_clear()
+    try:
+        bridge = _Bridge.of(ground, 5.0)
+        lazy = _local_ground_many(ground, cands, step_m=0.2, max_range_m=0.25, bridge=bridge)
+        filled = _local_ground_many(ground.fill(5), cands, step_m=0.2, max_range_m=0.25)
+    finally:
+        _jit.numba_enabled.cache_clear()
+    np.testing.assert_array_equal(lazy, filled)
+    assert 0 < np.isfinite(lazy).sum() < n_obj * n_try
+    assert 0 < bridge.known.sum() < bridge.known.size  # only the cells read were worked out
+
+
+@pytest.mark.parametrize("k", [1.0, 1.5, 2.0, 3.3, 5.0])
+def test_bridged_height_is_the_filled_surfaces_in_every_cell(k):
+    """bridged_height, asked at every cell of random sparse surfaces (integer heights and
+    distances, so ties occur), gives GroundSurface.fill(k): the same nearest cell wins."""
+    numba = pytest.importorskip("numba")
+    from gadet.geometry._augment_kernels import bridged_height
+
+    @numba.njit
+    def every_cell(h, reach, k2, known, memo, out):
+        for i in range(h.shape[0]):
+            for j in range(h.shape[1]):
+                out[i, j] = bridged_height(i, j, h, reach, k2, known, memo)
+
+    rng = np.random.default_rng(int(k * 10))
+    for _ in range(10):
+        shape = tuple(int(n) for n in rng.integers(1, 50, 2))
+        h = np.round(rng.normal(size=shape) * 3).astype(np.float32)
+        h[rng.random(shape) < rng.uniform(0.5, 0.98)] = np.nan
+        if np.isnan(h).all():
+            continue
+        grid = BevGrid(x_min_m=0, x_max_m=shape[0], y_min_m=0, y_max_m=shape[1], cell_size_m=1)
+        out = np.empty_like(h)
+        every_cell(h, int(np.floor(k)), k * k, np.zeros(shape, bool), np.empty_like(h), out)
+        np.testing.assert_array_equal(out, GroundSurface(grid, h).fill(k).height)

@@ -19,7 +19,7 @@ import math
 import numba
 import numpy as np
 
-from gadet.geometry._ground_kernels import _bits, height_of
+from gadet.geometry._ground_kernels import _bits
 from gadet.geometry._jit import kernel_jit
 
 
@@ -95,7 +95,7 @@ def _inside(xyz, k, cx, cy, r, box, cos, sin):
 
 @numba.njit(cache=True, nogil=True)
 def footprint_ground(cx, cy, cos, sin, u, v, starts, max_range_m, x0, y0, inv_cell, n_x, n_y,
-                     height, out):
+                     height, reach, k2, known, memo, out):
     """``_local_ground_many`` on a :class:`~gadet.geometry.ground.GroundSurface`, without the
     sample arrays: per candidate, its footprint samples' heights (the compiled ``height_at``),
     then ``centre if isfinite(centre) and max - min <= max_range_m else NaN``.
@@ -111,6 +111,9 @@ def footprint_ground(cx, cy, cos, sin, u, v, starts, max_range_m, x0, y0, inv_ce
     max_range_m : float
     x0, y0, inv_cell, n_x, n_y, height :
         ``GroundSurface._compiled_lookup()``.
+    reach, k2, known, memo :
+        Read the surface grown ``sqrt(k2)`` cells into its empty cells (:func:`bridged_height`;
+        ``reach`` < 0: the surface as it is).
     out : ndarray of shape (C, T), float64
         Out.
 
@@ -131,7 +134,8 @@ def footprint_ground(cx, cy, cos, sin, u, v, starts, max_range_m, x0, y0, inv_ce
             y = cy[k, t]
             c = cos[k, t]
             s = sin[k, t]
-            centre = np.float64(height_of(x, y, x0, y0, inv_cell, bx, by, height))
+            centre = np.float64(_sample_height(x, y, x0, y0, inv_cell, bx, by, height, reach,
+                                               k2, known, memo))
             out[k, t] = np.nan
             if not math.isfinite(centre):
                 continue
@@ -139,8 +143,9 @@ def footprint_ground(cx, cy, cos, sin, u, v, starts, max_range_m, x0, y0, inv_ce
             hi = -np.inf
             ok = True
             for q in range(starts[k], starts[k + 1]):
-                h = np.float64(height_of(x + c * u[q] - s * v[q], y + s * u[q] + c * v[q],
-                                         x0, y0, inv_cell, bx, by, height))
+                h = np.float64(_sample_height(x + c * u[q] - s * v[q], y + s * u[q] + c * v[q],
+                                              x0, y0, inv_cell, bx, by, height, reach, k2,
+                                              known, memo))
                 lo = min(lo, h)
                 hi = max(hi, h)
                 if not (math.isfinite(h) and hi - lo <= max_range_m):
@@ -148,6 +153,20 @@ def footprint_ground(cx, cy, cos, sin, u, v, starts, max_range_m, x0, y0, inv_ce
                     break
             if ok:
                 out[k, t] = centre
+
+
+@numba.njit(cache=True, nogil=True)
+def _sample_height(x, y, x0, y0, inv_cell, bx, by, height, reach, k2, known, memo):
+    """``height_of`` of one position, on the bridged surface where ``reach >= 0``."""
+    fx = (np.float32(x) - x0) * inv_cell
+    fy = (np.float32(y) - y0) * inv_cell
+    if not ((_bits(fx) < bx) & (_bits(fy) < by)):
+        return np.float32(np.nan)
+    i = np.int64(np.int32(fx))
+    j = np.int64(np.int32(fy))
+    if reach < 0:
+        return height[i, j]
+    return bridged_height(i, j, height, reach, k2, known, memo)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -490,3 +509,68 @@ def to_scene_rows(obj, bx, by, bz, c, s, out):
         out[k, 1] = np.float32(by + s * x + c * y)
         out[k, 2] = np.float32(bz + np.float64(obj[k, 2]))
         out[k, 3] = obj[k, 3]
+
+
+# ---------------------------------------------------------------------------------------------
+# The bridged surface, cell by cell (GT sampling's footprint test)
+# ---------------------------------------------------------------------------------------------
+
+
+@numba.njit(cache=True, nogil=True)
+def bridged_height(i, j, height, reach, k2, known, memo):
+    """The height of cell ``(i, j)`` of the surface grown ``sqrt(k2)`` cells into its empty
+    cells: ``GroundSurface.fill(k)``'s (and ``fill_within``'s) value there, found by a search
+    around the cell instead of a transform of the whole grid; NaN beyond the reach.
+
+    The transform's winner is the least ``(d^2 + dj^2, column)`` over the columns ``dj`` away,
+    ``d`` being the distance to the column's nearest valid row (the row before on a tie): SciPy's
+    column pass keeps that row, and its row walk the leftmost of equally near sites. A column
+    ``|dj|`` away can only win within ``d^2 <= k2 - dj^2``, so each column is searched outward
+    from row ``i`` (the row before first) to that bound, and no farther column is read
+    (``k2 < (reach + 1)^2``). The answer is kept in ``memo`` (``known`` marks it), since
+    neighbouring footprints read the same cells.
+
+    Parameters
+    ----------
+    i, j : int
+        A cell of the grid.
+    height : ndarray of shape (n0, n1), float32
+        The surface, NaN where empty.
+    reach : int
+        ``floor(k)``.
+    k2 : float
+        ``k ** 2``.
+    known, memo : ndarray of shape (n0, n1), bool and float32
+        In and out: the cells answered so far and their answers.
+    """
+    h = height[i, j]
+    if h == h:
+        return h
+    if known[i, j]:
+        return memo[i, j]
+    n0, n1 = height.shape
+    best_d2 = np.int64(-1)
+    best_row = 0
+    best_col = 0
+    for c in range(max(j - reach, 0), min(j + reach, n1 - 1) + 1):
+        dj = np.int64(c - j)
+        left = k2 - np.float64(dj * dj)
+        for d in range(0, reach + 1):
+            d2 = np.int64(d * d) + dj * dj
+            if np.float64(d * d) > left or (best_d2 >= 0 and d2 > best_d2):
+                break
+            row = -1
+            if i - d >= 0 and height[i - d, c] == height[i - d, c]:
+                row = i - d
+            elif i + d < n0 and height[i + d, c] == height[i + d, c]:
+                row = i + d
+            if row >= 0:
+                if best_d2 < 0 or d2 < best_d2:  # columns go left to right: ties keep the first
+                    best_d2 = d2
+                    best_row = row
+                    best_col = c
+                break
+    out = height[best_row, best_col] if best_d2 >= 0 else np.float32(np.nan)
+    known[i, j] = True
+    memo[i, j] = out
+    return out

@@ -251,8 +251,48 @@ def _rotate_boxes_many(boxes: np.ndarray, angles: np.ndarray) -> np.ndarray:
     return out
 
 
+@dataclass(frozen=True)
+class _Bridge:
+    """The footprint test's reading of a surface grown ``sqrt(k2)`` cells into its empty cells,
+    cell by cell (:func:`gadet.geometry._augment_kernels.bridged_height`): ``reach = floor(k)``,
+    and the cells answered so far (``known``) with their heights (``memo``)."""
+
+    reach: int
+    k2: float
+    known: np.ndarray
+    memo: np.ndarray
+
+    @staticmethod
+    def of(surface: GroundSurface, k_cells: float) -> _Bridge:
+        return _Bridge(int(math.floor(k_cells)), float(k_cells) ** 2,
+                       np.zeros(surface.height.shape, bool),
+                       np.empty(surface.height.shape, np.float32))
+
+    def arguments(self) -> tuple:
+        return self.reach, self.k2, self.known, self.memo
+
+
+#: The bridge arguments of footprint_ground for "the surface as it is".
+_NO_BRIDGE = (-1, 0.0, np.zeros((1, 1), bool), np.zeros((1, 1), np.float32))
+
+
+def _footprint_ground(ground, bridge_cells: float) -> tuple[object, _Bridge | None]:
+    """What the footprint test reads: ``ground`` grown ``bridge_cells`` into its empty cells.
+
+    A :class:`~gadet.geometry.ground.GroundSurface` with the compiled look-up is read through a
+    :class:`_Bridge` (only the cells that footprints touch are worked out); another surface is
+    filled (:meth:`GroundSurface.fill`, the same heights). Other models come back as they are.
+    """
+    if not bridge_cells > 0 or not isinstance(ground, GroundSurface):
+        return ground, None
+    if numba_enabled() and type(ground) is GroundSurface and ground._compiled_lookup():
+        return ground, _Bridge.of(ground, bridge_cells)
+    return ground.fill(bridge_cells), None
+
+
 def _local_ground_many(
-    ground, cands: np.ndarray, *, step_m: float, max_range_m: float
+    ground, cands: np.ndarray, *, step_m: float, max_range_m: float,
+    bridge: _Bridge | None = None,
 ) -> np.ndarray:
     """(C, T): :func:`_local_ground` of each object's candidates ``cands[k]`` (T, 7), every
     footprint of every object read in one ``height_at``.
@@ -262,7 +302,7 @@ def _local_ground_many(
     infinite, so this is :func:`_local_ground`'s "all finite and flat enough". On a
     :class:`~gadet.geometry.ground.GroundSurface` with numba, one compiled loop reads the samples
     without building them (:func:`gadet.geometry._augment_kernels.footprint_ground`, the same
-    heights and tests).
+    heights and tests), through ``bridge`` when given (:func:`_footprint_ground`).
     """
     n_obj, n_try = cands.shape[:2]
     lookup = ground._compiled_lookup() if (
@@ -280,9 +320,11 @@ def _local_ground_many(
             # other strides)
             np.cos(cands[:, :, 6:7])[..., 0], np.sin(cands[:, :, 6:7])[..., 0],
             np.concatenate([g[0][0] for g in grids]), np.concatenate([g[1][0] for g in grids]),
-            starts, float(max_range_m), *lookup, out,
+            starts, float(max_range_m), *lookup,
+            *(_NO_BRIDGE if bridge is None else bridge.arguments()), out,
         )
         return out
+    assert bridge is None, "a _Bridge is made only for the compiled look-up"
     x, y = _footprints_xy(cands, step_m)  # (C, T, S)
     n_s = x.shape[2]
     n_samples = x.size
@@ -826,6 +868,7 @@ def sample_ground_truth(
     max_ground_range_m: float = DEFAULT_MAX_GROUND_RANGE_M,
     ground_tolerance_m: float = DEFAULT_GROUND_TOLERANCE_M,
     azimuth_range_rad: tuple[float, float] = (-np.pi, np.pi),
+    bridge_cells: float = 0.0,
     copy: bool = True,
 ) -> tuple[np.ndarray, np.ndarray, tuple[str, ...], SampledObjects]:
     """Paste database objects onto free local ground (see the module docstring).
@@ -856,6 +899,13 @@ def sample_ground_truth(
         The free-ground test (module docstring, steps 2 and 3).
     azimuth_range_rad : (float, float)
         Where new azimuths are drawn (e.g. the camera's field of view for KITTI object frames).
+    bridge_cells : float
+        On a :class:`~gadet.geometry.ground.GroundSurface`: the footprint test (step 2) reads
+        the surface grown this many cells into its empty cells (``ground.fill(bridge_cells)``'s
+        heights), across the empty rings between a spinning lidar's beams; 0 reads it as it is.
+        The point tests (steps 3 to 5) read ``ground`` as given: on a surface of the scene's own
+        points they only read cells that hold points, where the two agree. With numba only the
+        cells that footprints touch are worked out (:class:`_Bridge`), not the whole grid.
     copy : bool
         When nothing is pasted, return a copy of the points (default) or, when False and they
         are float32 already, the input array itself: for a caller that only reads the result
@@ -888,6 +938,7 @@ def sample_ground_truth(
         )
 
     scene = _Scene(p, ground, ground_tolerance_m)  # labels and index at the first use
+    foot_ground, bridge = _footprint_ground(ground, bridge_cells)
     placed_boxes: list[np.ndarray] = []
     placed_index: list[int] = []
     rotations: list[float] = []
@@ -920,7 +971,8 @@ def sample_ground_truth(
             angles = wrap_angle(azimuths - np.arctan2(srcs[:, 1:2], srcs[:, 0:1]))
             all_cands = _rotate_boxes_many(srcs, angles)
             all_z0 = _local_ground_many(
-                ground, all_cands, step_m=footprint_step_m, max_range_m=max_ground_range_m
+                foot_ground, all_cands, step_m=footprint_step_m, max_range_m=max_ground_range_m,
+                bridge=bridge,
             )
             if compiled:
                 used, tested, fit_t, fit_bottom = _place_chunk_compiled(

@@ -14,7 +14,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["AugmentSettings", "AugmentParams", "augment_frame", "bridge_ring_gaps"]
+__all__ = [
+    "AugmentSettings", "AugmentParams", "augment_frame", "bridge_ring_gaps", "ring_gap_cells",
+]
 
 
 @dataclass(frozen=True)
@@ -98,6 +100,17 @@ def bridge_ring_gaps(ground, gap_m: float):
     return GroundSurface(ground.grid, fill_within(ground.height, gap_m / ground.grid.cell_size_m))
 
 
+def ring_gap_cells(ground, gap_m: float) -> float:
+    """``gt_ground_gap_m`` in cells of ``ground`` (a surface; 0 for other models): the
+    ``bridge_cells`` of :func:`gadet.geometry.augment.sample_ground_truth`, which reads the
+    surface of :func:`bridge_ring_gaps` only at the footprints, not over the whole grid."""
+    from gadet.geometry.ground import GroundSurface
+
+    if gap_m <= 0 or not isinstance(ground, GroundSurface):
+        return 0.0
+    return gap_m / ground.grid.cell_size_m
+
+
 def augment_frame(
     points: np.ndarray,
     boxes: np.ndarray,
@@ -142,11 +155,11 @@ def augment_frame(
     sampled = None
     if gt_database is not None and any(int(v) > 0 for v in settings.gt_samples.values()):
         ground = encoder.ground_model(encoder.crop_points(points), rng=rng, filled=False)
-        ground = bridge_ring_gaps(ground, settings.gt_ground_gap_m)
         points, boxes, new_names, sampled = aug.sample_ground_truth(
             points, boxes, names, ground, gt_database.points, gt_database.boxes, gt_database.names,
             quotas={k: int(v) for k, v in settings.gt_samples.items()},
             min_points=settings.gt_min_points, rng=rng,
+            bridge_cells=ring_gap_cells(ground, settings.gt_ground_gap_m),
             copy=False,  # flip_rotate_scale below makes the new array; the input is only read
         )
         names = tuple(new_names)
