@@ -112,7 +112,7 @@ def stage_split(
         t1 = time.perf_counter()
         points, boxes, names = f.points, f.boxes, f.names
         if s is not None and db is not None:
-            ground = enc.ground_model(enc.crop_points(points), rng=rng, filled=False)
+            ground = enc.scene_ground(points, rng=rng)
             points, boxes, names, sampled = aug.sample_ground_truth(
                 points, boxes, names, ground, db.points, db.boxes, db.names,
                 quotas=dict(s.gt_samples), min_points=s.gt_min_points, rng=rng,

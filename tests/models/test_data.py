@@ -538,3 +538,33 @@ def test_encode_equals_the_direct_composition():
             & (points[:, 1] < 10) & (points[:, 2] >= -3) & (points[:, 2] < 3))
     np.testing.assert_array_equal(e.points, points[keep])
 
+
+
+@pytest.mark.parametrize("cell", [0.2, 0.1, 0.3])
+def test_scene_ground_is_the_surface_of_the_cropped_frame(cell, repo_root):
+    """FrameEncoder.scene_ground (GT sampling's surface, without the crop where the binning
+    drops what the crop drops) equals the surface of crop_points: on a KITTI sweep with points
+    put on and just inside every bound, and on a frame with a NaN row (the crop drops it)."""
+    from gadet.geometry.grid import BevGrid
+
+    grid = BevGrid(x_min_m=-30.0, x_max_m=30.0, y_min_m=-20.1, y_max_m=19.8, cell_size_m=cell)
+    enc = FrameEncoder(grid=grid, classes=["Car"], anchor_sizes={"Car": [3.9, 1.6, 1.56]})
+    pts = np.fromfile(repo_root / "../shared/data/kitti_object/training/velodyne/000002.bin",
+                      np.float32).reshape(-1, 4)
+    f32 = np.float32
+    edges = []
+    for x in (grid.x_min_m, grid.x_max_m):
+        for y in (grid.y_min_m, grid.y_max_m):
+            for z in (grid.z_min_m, grid.z_max_m, -1.5):
+                for d in (0.0, -1.0, 1.0):  # on the bound, one float32 step inside or outside
+                    edges.append([np.nextafter(f32(v), f32(v + d)) for v in (x, y, z)] + [0.5])
+    frame = np.vstack([pts, np.array(edges, np.float32)])
+    # at 0.2 m the 39.9 m along y make 199.5 cells, so the grid's 200 reach 0.1 m past y_max
+    # and the binning keeps points the crop drops: scene_ground crops; at 0.1 and 0.3 m the
+    # cells end on the bounds and it takes the frame as it is
+    assert enc._surface_drops_outside == (cell != 0.2)
+    for p in (frame, np.vstack([frame, [[np.nan, 0, 0, 0]]]).astype(np.float32)):
+        ref = enc.ground_model(enc.crop_points(p), filled=False)
+        got = enc.scene_ground(p)
+        np.testing.assert_array_equal(got.height, ref.height)
+        assert np.isfinite(ref.height).sum() > 1000

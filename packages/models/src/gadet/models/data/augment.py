@@ -154,7 +154,7 @@ def augment_frame(
     names = tuple(names)
     sampled = None
     if gt_database is not None and any(int(v) > 0 for v in settings.gt_samples.values()):
-        ground = encoder.ground_model(encoder.crop_points(points), rng=rng, filled=False)
+        ground = encoder.scene_ground(points, rng=rng)
         points, boxes, new_names, sampled = aug.sample_ground_truth(
             points, boxes, names, ground, gt_database.points, gt_database.boxes, gt_database.names,
             quotas={k: int(v) for k, v in settings.gt_samples.items()},

@@ -294,6 +294,47 @@ class FrameEncoder:
             points, rng=rng, iterations=self.plane_iterations, threshold_m=self.plane_threshold_m
         )
 
+    def scene_ground(self, points: np.ndarray, *, rng: np.random.Generator | None = None):
+        """``ground_model(crop_points(points), filled=False)`` of a frame not yet cropped.
+
+        GT sampling's model of the scene. The surface ignores points outside the grid's region
+        and z band by itself, so where its own test drops every point the crop drops
+        (:meth:`_surface_drops_outside`) it is estimated on the points as they are, without the
+        crop's pass over the frame (0.6 ms of a KITTI sweep): the same cells, the same maxima.
+        A NaN coordinate (which the crop drops and the surface refuses) and the plane (fitted
+        to the cropped points) take the crop.
+        """
+        if (self.ground == "surface" and points.dtype == np.float32
+                and self._surface_drops_outside):
+            try:
+                return self.ground_model(points, rng=rng, filled=False)
+            except ValueError:  # a NaN coordinate
+                pass
+        return self.ground_model(self.crop_points(points), rng=rng, filled=False)
+
+    @functools.cached_property
+    def _surface_drops_outside(self) -> bool:
+        """Whether the surface's binning drops every point that :meth:`crop_points` drops.
+
+        The crop keeps ``min <= v < max`` on each axis; the binning keeps ``0 <= (v - min) *
+        inv < n`` in float32 (``inv`` the inverse cell size, or the height code's scale along
+        z). Below ``min`` the difference is negative and both drop the point. From ``max`` on,
+        rounding is monotonic, so the binning drops the point when it drops ``v = max`` itself:
+        when ``(max - min) * inv`` rounds to ``n`` or more, which this checks per axis.
+        """
+        from gadet.geometry.ground import _N_CODES, height_codes_scale
+
+        g = self.grid
+        f32 = np.float32
+        inv = f32(1.0 / g.cell_size_m)
+        z0, inv_q = height_codes_scale(g)
+        n_x, n_y = g.shape
+        return bool(
+            (f32(f32(g.x_max_m) - f32(g.x_min_m)) * inv >= n_x)
+            and (f32(f32(g.y_max_m) - f32(g.y_min_m)) * inv >= n_y)
+            and (f32(f32(g.z_max_m) - z0) * inv_q >= _N_CODES)
+        )
+
     def encode(
         self,
         points: np.ndarray,
