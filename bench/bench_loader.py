@@ -108,7 +108,7 @@ def stage_split(
         sample = samples[k % len(samples)]
         k += 1
         t0 = time.perf_counter()
-        f = decode_sample(sample)
+        f = decode_sample(sample, copy=False)  # as the stream decodes
         t1 = time.perf_counter()
         points, boxes, names = f.points, f.boxes, f.names
         if s is not None and db is not None:

@@ -152,6 +152,35 @@ def test_sample_errors_name_member():
         sample_to_frame({**s, "points.npy": b"garbage"})
 
 
+@pytest.mark.parametrize("array", [
+    np.arange(24, dtype=np.float32).reshape(6, 4),
+    np.zeros((0, 7), np.float32),
+    np.arange(5, dtype=np.uint32),
+    np.arange(24, dtype=">i2").reshape(2, 3, 4),
+    np.array([True, False]),
+    np.asfortranarray(np.arange(12.0).reshape(3, 4)),  # NumPy's reader (fortran_order: True)
+    np.array(["ab", "c"]),
+])
+def test_decode_npy_is_numpys_reader(array):
+    """The parsed-header reader gives NumPy's array (dtype, shape, values); ``copy=False`` a
+    read-only view of the bytes; a cut payload NumPy's error."""
+    import io
+
+    from gadet.datasets.shards.sample import decode_npy, encode_npy
+
+    data = encode_npy(array)
+    ref = np.lib.format.read_array(io.BytesIO(data), allow_pickle=False)
+    for copy in (True, False):
+        got = decode_npy(data, copy=copy)
+        assert got.dtype == ref.dtype and got.shape == ref.shape
+        np.testing.assert_array_equal(got, ref)
+    assert decode_npy(data).flags.writeable
+    if array.flags.c_contiguous and array.size:
+        assert not decode_npy(data, copy=False).flags.writeable
+        with pytest.raises(ValueError):
+            decode_npy(data[:-1])
+
+
 def test_tar_is_deterministic_and_plain_webdataset_reads_it(tmp_path):
     samples = [frame_to_sample(make_frame(i)) for i in range(3)]
     d1 = tar_writer.write_tar(tmp_path / "a.tar", samples)

@@ -104,8 +104,12 @@ def _decode_npy(data: bytes) -> np.ndarray:
     return np.lib.format.read_array(io.BytesIO(data), allow_pickle=False)
 
 
-def decode_sample(sample: dict) -> Frame:
+def decode_sample(sample: dict, *, copy: bool = True) -> Frame:
     """A raw webdataset sample (dict of bytes) -> :class:`~gadet.datasets.frame.Frame`.
+
+    ``copy=False``: the arrays are read-only views of the sample's bytes, without a pass over
+    the points (about 0.2 ms of a KITTI sweep). The stream decodes so, since its augmentation and
+    encoding never write to a frame's arrays (they make new ones).
 
     Raises ``ValueError`` naming the shard and the sample key when a member is missing or bad.
     """
@@ -115,15 +119,21 @@ def decode_sample(sample: dict) -> Frame:
     except ImportError:
         sample_to_frame = _sample_to_frame
     try:
-        return sample_to_frame(sample)
+        return sample_to_frame(sample, copy=copy)
     except Exception as e:  # noqa: BLE001 - re-raised with the shard and the key
         if url in str(e) and key in str(e):
             raise
         raise ValueError(f"shard {url}, sample {key}: {e}") from e
 
 
-def _sample_to_frame(sample: dict) -> Frame:
-    """Stand-in for ``gadet.datasets.shards.sample_to_frame`` (the format of CONTRACTS.md)."""
+def _decode_view(sample: dict) -> Frame:
+    """:func:`decode_sample` without copies (the stream's decode stage)."""
+    return decode_sample(sample, copy=False)
+
+
+def _sample_to_frame(sample: dict, *, copy: bool = True) -> Frame:
+    """Stand-in for ``gadet.datasets.shards.sample_to_frame`` (the format of CONTRACTS.md); its
+    arrays are always copies."""
     for member in ("points.npy", "boxes.npy", "labels.json", "meta.json"):
         if member not in sample:
             has = sorted(k for k in sample if not k.startswith("__"))
@@ -281,7 +291,7 @@ class ShardStream(IterableDataset):
                 wds.pipelinefilter(tar_samples)(),
                 wds.shuffle(s.shuffle_buffer, initial=s.shuffle_buffer,
                             rng=random.Random(shuffle_seed)),
-                wds.map(decode_sample),
+                wds.map(_decode_view),
                 wds.map(lambda f: self.process(f, rng)),
                 wds.batched(s.batch_size, collation_fn=collate, partial=False),
             ]
@@ -291,7 +301,7 @@ class ShardStream(IterableDataset):
             split_rank,
             wds.split_by_worker,
             wds.pipelinefilter(tar_samples)(),
-            wds.map(decode_sample),
+            wds.map(_decode_view),
             wds.map(lambda f: self.process(f, None)),
             wds.batched(s.batch_size, collation_fn=collate, partial=True),
         ]
