@@ -19,13 +19,13 @@ import math
 import numba
 import numpy as np
 
-from gadet.geometry._ground_kernels import _bits
+from gadet.geometry._ground_kernels import _bits, point_is_ground
 from gadet.geometry._jit import kernel_jit
 
 
 @numba.njit(cache=True, nogil=True)
-def box_points(order, starts, n_b, a0, a1, b0, b1, xyz, is_ground, want_ground, cx, cy, r,
-               box, cos, sin, first_only, out_z):
+def box_points(order, starts, n_b, a0, a1, b0, b1, xyz, is_ground, labeller, want_ground, cx,
+               cy, r, box, cos, sin, first_only, out_z):
     """Points of the scene inside ``box`` among the index cells ``[a0, a1] x [b0, b1]``.
 
     Parameters
@@ -33,7 +33,13 @@ def box_points(order, starts, n_b, a0, a1, b0, b1, xyz, is_ground, want_ground, 
     order, starts, n_b :
         The ``_PointIndex`` arrays and its cells per row.
     xyz : ndarray of shape (N, 3), float32
-    is_ground : ndarray of shape (N,), bool
+    is_ground : ndarray of shape (N,) or (0,), bool
+        The points' labels, or none: then each point inside is labelled here, by
+        ``point_is_ground(..., labeller)`` (``GroundSurface.is_ground``'s test), which reads
+        only the points a query takes instead of the whole frame.
+    labeller : tuple
+        :meth:`GroundSurface._compiled_labeller` (any tuple of its types when ``is_ground`` is
+        given).
     want_ground : bool
         Count only the ground (True) or only the non-ground (False) points.
     cx, cy, r : float32
@@ -52,16 +58,21 @@ def box_points(order, starts, n_b, a0, a1, b0, b1, xyz, is_ground, want_ground, 
         How many points were written (at most 1 with ``first_only``).
     """
     n = 0
+    known = is_ground.shape[0] > 0
     for a in range(a0, a1 + 1):
         for t in range(starts[a * n_b + b0], starts[a * n_b + b1 + 1]):
             k = order[t]
-            if is_ground[k] != want_ground:
+            if known and is_ground[k] != want_ground:
                 continue
-            if _inside(xyz, k, cx, cy, r, box, cos, sin):
-                out_z[n] = xyz[k, 2]
-                n += 1
-                if first_only:
-                    return n
+            if not _inside(xyz, k, cx, cy, r, box, cos, sin):
+                continue
+            if not known and point_is_ground(xyz[k, 0], xyz[k, 1], xyz[k, 2],
+                                             labeller) != want_ground:
+                continue
+            out_z[n] = xyz[k, 2]
+            n += 1
+            if first_only:
+                return n
     return n
 
 
@@ -155,7 +166,7 @@ def footprint_ground(cx, cy, cos, sin, u, v, starts, max_range_m, x0, y0, inv_ce
                 out[k, t] = centre
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, inline="always")
 def _sample_height(x, y, x0, y0, inv_cell, bx, by, height, reach, k2, known, memo):
     """``height_of`` of one position, on the bridged surface where ``reach >= 0``."""
     fx = (np.float32(x) - x0) * inv_cell
@@ -330,7 +341,7 @@ def _span(lo, hi, origin, cell_m, n, margin):
 
 @numba.njit(cache=True, nogil=True)
 def _query(box, c, s, want_ground, first_only, order, starts, ix_x0, ix_y0, ix_cell, n_a, n_b,
-           span_margin, xyz, is_ground, out_z):
+           span_margin, xyz, is_ground, labeller, out_z):
     """``_Scene.z_inside(box, ground=want_ground, first_only=...)``: its ``_kernel_query``
     arguments computed here (the same float64 arithmetic), then :func:`box_points`."""
     r = 0.5 * math.hypot(box[3], box[4]) + 1e-3
@@ -338,7 +349,7 @@ def _query(box, c, s, want_ground, first_only, order, starts, ix_x0, ix_y0, ix_c
     ry = 0.5 * (box[3] * abs(s) + box[4] * abs(c))
     a0, a1 = _span(box[0] - rx, box[0] + rx, ix_x0, ix_cell, n_a, span_margin)
     b0, b1 = _span(box[1] - ry, box[1] + ry, ix_y0, ix_cell, n_b, span_margin)
-    return box_points(order, starts, n_b, a0, a1, b0, b1, xyz, is_ground, want_ground,
+    return box_points(order, starts, n_b, a0, a1, b0, b1, xyz, is_ground, labeller, want_ground,
                       np.float32(box[0]), np.float32(box[1]), np.float32(r), box, c, s,
                       first_only, out_z)
 
@@ -362,7 +373,8 @@ def _percentile(zs, n, q):
 @numba.njit(cache=True, nogil=True)
 def place_chunk(cands, z0, cos, sin, k0, t0, t0_clear, need, placed, taken, t_cos, t_sin,
                 t_hx, t_hy, n_taken, scene_ready, order, starts, ix_x0, ix_y0, ix_cell, n_a,
-                n_b, span_margin, xyz, is_ground, z_buf, max_range_m, separation_margin,
+                n_b, span_margin, xyz, is_ground, labeller, z_buf, max_range_m,
+                separation_margin,
                 column, box, fit_t, fit_bottom, counts):
     """``sample_ground_truth``'s loop over one chunk of database objects, compiled.
 
@@ -392,7 +404,8 @@ def place_chunk(cands, z0, cos, sin, k0, t0, t0_clear, need, placed, taken, t_co
         the first point test).
     order, starts, ix_x0, ix_y0, ix_cell, n_a, n_b, span_margin :
         The scene's ``_PointIndex`` and ``_SPAN_MARGIN_M``.
-    xyz, is_ground : ndarray of shape (N, >= 3) float32 and (N,) bool
+    xyz, is_ground, labeller :
+        The points (N, >= 3) float32 and their labels or the labeller (:func:`box_points`).
     z_buf : ndarray of shape (>= N,), float32
         Scratch.
     max_range_m, separation_margin : float
@@ -442,7 +455,7 @@ def place_chunk(cands, z0, cos, sin, k0, t0, t0_clear, need, placed, taken, t_co
             column[2] = z0[k, t]
             column[5] = 2.0 * _MAX_BOTTOM_SEARCH_M
             n = _query(column, c, s, True, False, order, starts, ix_x0, ix_y0, ix_cell, n_a,
-                       n_b, span_margin, xyz, is_ground, z_buf)
+                       n_b, span_margin, xyz, is_ground, labeller, z_buf)
             if n < _MIN_GROUND_POINTS:
                 counts[0] += 1
                 continue
@@ -459,7 +472,7 @@ def place_chunk(cands, z0, cos, sin, k0, t0, t0_clear, need, placed, taken, t_co
                 box[q] = cand[q]
             box[2] = bottom + cand[5] / 2
             if _query(box, c, s, False, True, order, starts, ix_x0, ix_y0, ix_cell, n_a, n_b,
-                      span_margin, xyz, is_ground, z_buf) > 0:
+                      span_margin, xyz, is_ground, labeller, z_buf) > 0:
                 counts[2] += 1
                 continue
             fit_t[k] = t

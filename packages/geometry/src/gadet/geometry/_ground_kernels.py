@@ -432,16 +432,29 @@ def ground_labels(p, x0, y0, inv_cell, z0, inv_q, n_x, n_y, n_codes, height, tol
     out : ndarray of shape (N,), bool
         Out.
     """
-    bx = _bits(np.float32(n_x))
-    by = _bits(np.float32(n_y))
-    bz = _bits(np.float32(n_codes))
+    labeller = ground_labeller(x0, y0, inv_cell, z0, inv_q, n_x, n_y, n_codes, height, tolerance)
     for k in range(p.shape[0]):
-        z = np.float32(p[k, 2])
-        fx = (np.float32(p[k, 0]) - x0) * inv_cell
-        fy = (np.float32(p[k, 1]) - y0) * inv_cell
-        fz = (z - z0) * inv_q
-        if (_bits(fx) < bx) & (_bits(fy) < by) & (_bits(fz) < bz):
-            out[k] = z <= height[np.uint64(np.int32(fx)), np.uint64(np.int32(fy))] + tolerance
-        else:
-            out[k] = False
+        out[k] = point_is_ground(p[k, 0], p[k, 1], p[k, 2], labeller)
     return 0
+
+
+@kernel_jit(inline="always")
+def ground_labeller(x0, y0, inv_cell, z0, inv_q, n_x, n_y, n_codes, height, tolerance):
+    """The arguments of :func:`point_is_ground`, one tuple: the region's corner, ``1 /
+    cell_size``, the height code's scale, the bits of ``float32(n_x), (n_y), (n_codes)``, the
+    surface and the tolerance (float32)."""
+    return (x0, y0, inv_cell, z0, inv_q, _bits(np.float32(n_x)), _bits(np.float32(n_y)),
+            _bits(np.float32(n_codes)), height, tolerance)
+
+
+@kernel_jit(inline="always")
+def point_is_ground(x, y, z, labeller):
+    """:func:`ground_labels` of one point (coordinates rounded to float32 first)."""
+    x0, y0, inv_cell, z0, inv_q, bx, by, bz, height, tolerance = labeller
+    z = np.float32(z)
+    fx = (np.float32(x) - x0) * inv_cell
+    fy = (np.float32(y) - y0) * inv_cell
+    fz = (z - z0) * inv_q
+    if (_bits(fx) < bx) & (_bits(fy) < by) & (_bits(fz) < bz):
+        return z <= height[np.uint64(np.int32(fx)), np.uint64(np.int32(fy))] + tolerance
+    return False

@@ -416,8 +416,11 @@ _SPAN_MARGIN_M = 1e-3
 _INDEX_CELL_M = 1.0
 #: :meth:`_Scene.compiled_arrays` before the scene is prepared: arrays of the right types that
 #: the kernel never reads.
+_NO_LABELLER = (*(np.float32(0),) * 5, *(np.uint32(0),) * 3, np.zeros((1, 1), np.float32),
+                np.float32(0))
 _NO_SCENE = (np.zeros(0, np.int64), np.zeros(2, np.int64), 0.0, 0.0, 1.0, 1, 1, _SPAN_MARGIN_M,
-             np.zeros((0, 3), np.float32), np.zeros(0, bool), np.zeros(0, np.float32))
+             np.zeros((0, 3), np.float32), np.zeros(0, bool), _NO_LABELLER,
+             np.zeros(0, np.float32))
 
 
 @dataclass(frozen=True)
@@ -541,6 +544,7 @@ class _Scene:
         self._points = points
         self._ground = ground
         self._tolerance_m = tolerance_m
+        self._labels = None
         self._ready = False
 
     @property
@@ -555,17 +559,26 @@ class _Scene:
 
     def compiled_arrays(self) -> tuple:
         """The scene's arguments of :func:`_augment_kernels.place_chunk`: ``(order, starts,
-        x0, y0, cell_m, n_a, n_b, span_margin, xyz, is_ground)``, empty ones of the same types
-        before :meth:`prepare` (the kernel reads none of them then), then ``z_buf``."""
+        x0, y0, cell_m, n_a, n_b, span_margin, xyz, is_ground, labeller, z_buf)``; empty ones
+        of the same types before :meth:`prepare` (the kernel reads none of them then)."""
         if not self._ready:
             return _NO_SCENE
         ix = self.index
         return (ix.order, ix.starts, float(ix.x0), float(ix.y0), float(ix.cell_m), ix.n_a,
-                ix.n_b, _SPAN_MARGIN_M, self.xyz, self.is_ground, self._z_buffer)
+                ix.n_b, _SPAN_MARGIN_M, self.xyz, self.kernel_labels, self.labeller,
+                self._z_buffer)
 
     def _prepare(self) -> None:
         p = self._points
-        self.is_ground = np.asarray(self._ground.is_ground(p, tolerance_m=self._tolerance_m), bool)
+        ground = self._ground
+        labeller = (ground._compiled_labeller(self._tolerance_m)
+                    if numba_enabled() and type(ground) is GroundSurface else None)
+        if labeller is None:
+            self.kernel_labels, self.labeller = self.labels(), _NO_LABELLER
+        else:
+            # the compiled queries label the points they take (the same test): no whole-frame
+            # pass of is_ground, only the few thousand points under the boxes tested
+            self.kernel_labels, self.labeller = np.zeros(0, bool), labeller
         if p.dtype == np.float32:
             self.xyz = p  # read in place: the queries and the index take columns 0 to 2
         else:
@@ -575,6 +588,13 @@ class _Scene:
         self._z_buffer = np.empty(len(p), np.float32)  # the compiled queries' output
         self._ready = True
 
+    def labels(self) -> np.ndarray:
+        """(N,) bool: ``ground.is_ground`` of every scene point (made at the first call)."""
+        if self._labels is None:
+            self._labels = np.asarray(
+                self._ground.is_ground(self._points, tolerance_m=self._tolerance_m), bool)
+        return self._labels
+
     def _square(self, box: np.ndarray) -> np.ndarray:
         if not self._ready:
             self._prepare()
@@ -583,7 +603,7 @@ class _Scene:
     def near_xyz(self, box: np.ndarray, *, ground: bool) -> np.ndarray:
         """(n, 3) float32: the ground (or non-ground) points within the box's BEV square."""
         idx = self._square(box)
-        idx = idx[self.is_ground[idx] == ground]
+        idx = idx[self.labels()[idx] == ground]
         idx = idx[_near_mask(self.x32[idx], self.y32[idx], box)]
         return self.xyz[idx, :3]
 
@@ -602,7 +622,7 @@ class _Scene:
         cells, square = self._kernel_query(box)
         out = self._z_buffer
         n = _augment_kernels.box_points(
-            *cells, self.xyz, self.is_ground, ground, *square, first_only, out
+            *cells, self.xyz, self.kernel_labels, self.labeller, ground, *square, first_only, out
         )
         return out[:n].copy()
 

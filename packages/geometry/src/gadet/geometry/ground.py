@@ -298,6 +298,18 @@ class GroundSurface:
         return (np.float32(self.grid.x_min_m), np.float32(self.grid.y_min_m),
                 np.float32(1.0 / self.grid.cell_size_m), *self.grid.shape, self.height)
 
+    def _compiled_labeller(self, tolerance_m: float) -> tuple | None:
+        """The ``labeller`` of ``_ground_kernels.point_is_ground`` (:meth:`is_ground`'s compiled
+        test of one point, the same float32 operations), or None on a surface the compiled
+        test does not take (not float32)."""
+        if self.height.dtype != np.float32:
+            return None
+        z0, inv_q = height_codes_scale(self.grid)
+        n_x, n_y = self.grid.shape
+        return (np.float32(self.grid.x_min_m), np.float32(self.grid.y_min_m),
+                np.float32(1.0 / self.grid.cell_size_m), z0, inv_q, _float_bits(n_x),
+                _float_bits(n_y), _float_bits(_N_CODES), self.height, np.float32(tolerance_m))
+
     def _compiles(self, q: np.ndarray) -> bool:
         """Whether the compiled look-ups take these coordinates: native float32 or float64 (the
         numpy code handles every other dtype) on a native float32 surface."""
