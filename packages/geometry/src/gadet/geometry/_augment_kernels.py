@@ -529,7 +529,7 @@ def to_scene_rows(obj, bx, by, bz, c, s, out):
 # ---------------------------------------------------------------------------------------------
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, inline="always")
 def bridged_height(i, j, height, reach, k2, known, memo):
     """The height of cell ``(i, j)`` of the surface grown ``sqrt(k2)`` cells into its empty
     cells: ``GroundSurface.fill(k)``'s (and ``fill_within``'s) value there, found by a search
@@ -559,8 +559,15 @@ def bridged_height(i, j, height, reach, k2, known, memo):
     h = height[i, j]
     if h == h:
         return h
-    if known[i, j]:
-        return memo[i, j]
+    if not known[i, j]:  # the search, a call of its own: the look-ups above are most calls
+        memo[i, j] = _bridge_search(i, j, height, reach, k2)
+        known[i, j] = True
+    return memo[i, j]
+
+
+@numba.njit(cache=True, nogil=True)
+def _bridge_search(i, j, height, reach, k2):
+    """:func:`bridged_height` of an empty cell, searched."""
     n0, n1 = height.shape
     best_d2 = np.int64(-1)
     best_row = 0
@@ -583,7 +590,4 @@ def bridged_height(i, j, height, reach, k2, known, memo):
                     best_row = row
                     best_col = c
                 break
-    out = height[best_row, best_col] if best_d2 >= 0 else np.float32(np.nan)
-    known[i, j] = True
-    memo[i, j] = out
-    return out
+    return height[best_row, best_col] if best_d2 >= 0 else np.float32(np.nan)
