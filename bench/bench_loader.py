@@ -113,10 +113,10 @@ def stage_split(
         points, boxes, names = f.points, f.boxes, f.names
         if s is not None and db is not None:
             ground = enc.scene_ground(points, rng=rng)
-            points, boxes, names, sampled = aug.sample_ground_truth(
+            points, boxes, names, sampled = aug.sample_ground_truth_parts(
                 points, boxes, names, ground, db.points, db.boxes, db.names,
                 quotas=dict(s.gt_samples), min_points=s.gt_min_points, rng=rng,
-                bridge_cells=ring_gap_cells(ground, s.gt_ground_gap_m), copy=False)
+                bridge_cells=ring_gap_cells(ground, s.gt_ground_gap_m))
             pasted.append(len(sampled.names))
         t2 = time.perf_counter()
         if s is not None:  # the stream's call: flip, rotation and scale, cropped in one pass

@@ -608,3 +608,42 @@ def test_boxes_within_a_millimetre_of_touching_get_the_exact_iou(gap_m, monkeypa
         assert len(par.names) == 1 and par.n_tries == 1
     else:  # touching within ~1e-8 m: each try's IoU is 0 or a sliver, by the exact test
         assert par.n_tries == par.n_rejected["overlap"] + len(par.names)
+
+
+@pytest.mark.parametrize("flag", ["0", "1"])
+def test_pasted_scene_transforms_as_its_assembled_frame(flag, monkeypatch):
+    """sample_ground_truth_parts' PastedScene through flip_rotate_scale (its parts, without the
+    assembled copy) gives the transform of PastedScene.assemble() bit for bit, cropped or not,
+    and assemble() is sample_ground_truth's frame."""
+    if flag == "1":
+        pytest.importorskip("numba")
+    from gadet.geometry import _jit
+    from gadet.geometry.augment import flip_rotate_scale, sample_ground_truth_parts
+
+    points, boxes, names = sloped_scene()
+    ground = estimate_ground_surface(points, BevGrid(x_min_m=-30, x_max_m=30, cell_size_m=0.2))
+    db = car_database()
+    region = BevGrid(x_min_m=-20, x_max_m=20, y_min_m=-15, y_max_m=15, z_min_m=-3, z_max_m=0)
+    monkeypatch.setenv("GADET_NUMBA", flag)
+    _jit.numba_enabled.cache_clear()
+    try:
+        for seed in range(3):
+            kw = dict(quotas={"Car": 6}, min_points=10)
+            pasted, b, _, par = sample_ground_truth_parts(
+                points, boxes, names, ground, *db, rng=np.random.default_rng(seed), **kw)
+            frame, b2, _, _ = sample_ground_truth(
+                points, boxes, names, ground, *db, rng=np.random.default_rng(seed), **kw)
+            assert par.n_points_removed > 0 and len(pasted.added) == par.n_points_added > 0
+            np.testing.assert_array_equal(pasted.assemble(), frame)
+            np.testing.assert_array_equal(b, b2)
+            assert len(pasted) == len(frame)
+            for crop in (region, None):
+                tr = dict(flip_p=0.5, max_angle_rad=np.pi, min_factor=0.9, max_factor=1.1,
+                          region=crop)
+                got, gb, d1 = flip_rotate_scale(pasted, b, rng=np.random.default_rng(seed), **tr)
+                ref, rb, d2 = flip_rotate_scale(frame, b, rng=np.random.default_rng(seed), **tr)
+                np.testing.assert_array_equal(got, ref)
+                np.testing.assert_array_equal(gb, rb)
+                assert d1 == d2 and len(got) > 0
+    finally:
+        _jit.numba_enabled.cache_clear()

@@ -235,6 +235,9 @@ def _local_ground(ground, boxes: np.ndarray, *, step_m: float, max_range_m: floa
     return np.where(ok, centre, np.nan)
 
 
+#: The compiled crop's ``skip`` for "no row skipped".
+_NO_SKIP = np.zeros(0, bool)
+
 #: Fewest database objects tested together (see sample_ground_truth's loop).
 _MIN_CHUNK = 4
 
@@ -822,26 +825,77 @@ def _standing(cand: np.ndarray, bottom: float) -> np.ndarray:
     return box
 
 
-def _assemble_compiled(
-    p: np.ndarray, remove: np.ndarray, objects: list[np.ndarray], boxes: list[np.ndarray],
-    out: np.ndarray,
-) -> None:
-    """``out`` (n_kept + n_added, 4) float32: the rows of ``p`` (N, 4) float32 not in
-    ``remove``, then each object's points :func:`_to_scene` in its box (the same values), in
-    compiled loops (:func:`_augment_kernels.copy_unmarked`, :func:`~_augment_kernels.to_scene_rows`)
-    instead of a mask, an index array, ``take`` and a NumPy pass per object."""
-    from gadet.geometry import _augment_kernels  # imports numba
+@dataclass(frozen=True)
+class PastedScene:
+    """The points of a scene after GT sampling, not yet in one array.
 
-    at = _augment_kernels.copy_unmarked(p, remove, out)
+    ``assemble()`` is the frame: the rows of ``scene`` not ``removed``, in order, then ``added``.
+    :func:`flip_rotate_scale` takes it as it is and writes the transformed frame in its own pass,
+    which saves the frame-sized copy of assembling it first (0.45 ms of a KITTI sweep).
+
+    Attributes
+    ----------
+    scene : ndarray of shape (N, C)
+        The scene's points, the caller's array (not copied, never written).
+    removed : ndarray of shape (N,), bool, or None
+        The scene points that pasted objects replace; None for none.
+    added : ndarray of shape (K, C), float32
+        The pasted objects' points in the scene, one object after another.
+    """
+
+    scene: np.ndarray
+    removed: np.ndarray | None
+    added: np.ndarray
+
+    def __len__(self) -> int:
+        n_removed = 0 if self.removed is None else int(self.removed.sum())
+        return len(self.scene) - n_removed + len(self.added)
+
+    def assemble(self, *, copy: bool = True) -> np.ndarray:
+        """(N - removed + K, C) float32: the frame. With nothing pasted and ``copy=False``,
+        float32 ``scene`` itself."""
+        p = self.scene
+        if self.removed is None and not len(self.added):
+            return p.astype(np.float32, copy=copy)
+        keep = np.ones(len(p), bool) if self.removed is None else ~self.removed
+        n_kept = int(np.count_nonzero(keep))
+        out = np.empty((n_kept + len(self.added), p.shape[1]), np.float32)
+        if numba_enabled() and p.dtype == np.float32 and p.shape[1] == 4 and len(p):
+            from gadet.geometry import _augment_kernels  # imports numba
+
+            _augment_kernels.copy_unmarked(p, ~keep, out)
+        elif p.dtype == np.float32:
+            # take with mode="clip" (the indices are in range) writes into ``out`` directly;
+            # compress or take with out= and the default mode="raise" go through a buffer,
+            # 2.4x slower (0.9 against 0.38 ms for a 120k-point sweep)
+            np.take(p, np.flatnonzero(keep), axis=0, out=out[:n_kept], mode="clip")
+        else:
+            out[:n_kept] = np.compress(keep, p, axis=0)
+        out[n_kept:] = self.added
+        return out
+
+
+def _objects_in_scene(
+    objects: list[np.ndarray], boxes: list[np.ndarray], n_columns: int
+) -> np.ndarray:
+    """(K, n_columns) float32: each object's box-frame points :func:`_to_scene` in its box, one
+    after another (:func:`_augment_kernels.to_scene_rows` for 4 columns where numba is
+    installed, the same values)."""
+    out = np.empty((sum(len(x) for x in objects), n_columns), np.float32)
+    compiled = numba_enabled() and n_columns == 4
+    if compiled:
+        from gadet.geometry import _augment_kernels  # imports numba
+    at = 0
     for obj, box in zip(objects, boxes, strict=True):
         rows = np.ascontiguousarray(obj, np.float32)
-        if rows.shape[1] != 4:
-            _to_scene(rows, box, out=out[at : at + len(rows)])
-        else:
+        dst = out[at : at + len(rows)]
+        if compiled and rows.shape[1] == 4:
             _augment_kernels.to_scene_rows(rows, float(box[0]), float(box[1]), float(box[2]),
-                                           float(np.cos(box[6])), float(np.sin(box[6])),
-                                           out[at : at + len(rows)])
+                                           float(np.cos(box[6])), float(np.sin(box[6])), dst)
+        else:
+            _to_scene(rows, box, out=dst)
         at += len(rows)
+    return out
 
 
 def _rotate_boxes(box: np.ndarray, angles: np.ndarray) -> np.ndarray:
@@ -880,6 +934,48 @@ def sample_ground_truth(
     database_boxes: np.ndarray,
     database_names: Sequence[str],
     *,
+    copy: bool = True,
+    **settings,
+) -> tuple[np.ndarray, np.ndarray, tuple[str, ...], SampledObjects]:
+    """Paste database objects onto free local ground (see the module docstring).
+
+    :func:`sample_ground_truth_parts`, then :meth:`PastedScene.assemble` of its points.
+
+    Parameters
+    ----------
+    points, boxes, names, ground, database_points, database_boxes, database_names :
+        As :func:`sample_ground_truth_parts`.
+    copy : bool
+        When nothing is pasted, return a copy of the points (default) or, when False and they
+        are float32 already, the input array itself: for a caller that only reads the result.
+    **settings
+        The keyword arguments of :func:`sample_ground_truth_parts` (``quotas``, ``min_points``
+        and ``rng`` are required).
+
+    Returns
+    -------
+    points : ndarray of shape (N - removed + added, 4), float32
+        The scene's points minus the ground inside pasted boxes, then the pasted objects' points.
+    boxes : ndarray of shape (M + K, 7), float32
+        The scene's boxes, then the pasted ones.
+    names : tuple of str, length M + K
+    params : SampledObjects
+    """
+    pasted, out_boxes, out_names, params = sample_ground_truth_parts(
+        points, boxes, names, ground, database_points, database_boxes, database_names,
+        **settings)
+    return pasted.assemble(copy=copy), out_boxes, out_names, params
+
+
+def sample_ground_truth_parts(
+    points: np.ndarray,
+    boxes: np.ndarray,
+    names: Sequence[str],
+    ground,
+    database_points: Sequence[np.ndarray],
+    database_boxes: np.ndarray,
+    database_names: Sequence[str],
+    *,
     quotas: Mapping[str, int],
     min_points: int | Mapping[str, int],
     rng: np.random.Generator,
@@ -889,9 +985,9 @@ def sample_ground_truth(
     ground_tolerance_m: float = DEFAULT_GROUND_TOLERANCE_M,
     azimuth_range_rad: tuple[float, float] = (-np.pi, np.pi),
     bridge_cells: float = 0.0,
-    copy: bool = True,
-) -> tuple[np.ndarray, np.ndarray, tuple[str, ...], SampledObjects]:
-    """Paste database objects onto free local ground (see the module docstring).
+) -> tuple[PastedScene, np.ndarray, tuple[str, ...], SampledObjects]:
+    """Paste database objects onto free local ground (see the module docstring), the frame's
+    points left in parts (:class:`PastedScene`) for a caller that transforms them next.
 
     Parameters
     ----------
@@ -926,15 +1022,12 @@ def sample_ground_truth(
         The point tests (steps 3 to 5) read ``ground`` as given: on a surface of the scene's own
         points they only read cells that hold points, where the two agree. With numba only the
         cells that footprints touch are worked out (:class:`_Bridge`), not the whole grid.
-    copy : bool
-        When nothing is pasted, return a copy of the points (default) or, when False and they
-        are float32 already, the input array itself: for a caller that only reads the result
-        (the data module's next step makes a new array anyway), which saves a frame-sized copy.
 
     Returns
     -------
-    points : ndarray of shape (N - removed + added, 4), float32
-        The scene's points minus the ground inside pasted boxes, then the pasted objects' points.
+    points : PastedScene
+        The scene's points minus the ground inside pasted boxes, then the pasted objects'
+        points (``.assemble()``: one array).
     boxes : ndarray of shape (M + K, 7), float32
         The scene's boxes, then the pasted ones.
     names : tuple of str, length M + K
@@ -1033,28 +1126,11 @@ def sample_ground_truth(
         remove = np.zeros(len(p), bool)
         for box in np.asarray(placed_boxes):
             scene.mark_inside(box, remove)
-        # the frame is assembled in one array: the kept scene rows, then each pasted object
         objects = [np.asarray(database_points[i], np.float32) for i in placed_index]
-        n_removed = int(remove.sum())
-        n_kept = len(p) - n_removed
-        n_added = sum(len(x) for x in objects)
-        out_points = np.empty((n_kept + n_added, p.shape[1]), np.float32)
-        if compiled and p.dtype == np.float32 and p.shape[1] == 4:
-            _assemble_compiled(p, remove, objects, placed_boxes, out_points)
-        elif p.dtype == np.float32:
-            # take with mode="clip" (the indices are in range) writes into ``out`` directly;
-            # compress or take with out= and the default mode="raise" go through a buffer,
-            # 2.4x slower (0.9 against 0.38 ms for a 120k-point sweep)
-            np.take(p, np.flatnonzero(~remove), axis=0, out=out_points[:n_kept], mode="clip")
-        else:
-            out_points[:n_kept] = np.compress(~remove, p, axis=0)
-        if not (compiled and p.dtype == np.float32 and p.shape[1] == 4):
-            at = n_kept
-            for obj, box in zip(objects, placed_boxes, strict=True):
-                _to_scene(obj, box, out=out_points[at : at + len(obj)])
-                at += len(obj)
+        pasted = PastedScene(p, remove, _objects_in_scene(objects, placed_boxes, p.shape[1]))
+        n_removed, n_added = int(remove.sum()), len(pasted.added)
     else:
-        out_points = p.astype(np.float32, copy=copy)
+        pasted = PastedScene(p, None, np.zeros((0, p.shape[1]), np.float32))
         n_removed = n_added = 0
     out_boxes = np.vstack([b.astype(np.float32), new_boxes])
     out_names = names + tuple(db_names[i] for i in placed_index)
@@ -1069,7 +1145,7 @@ def sample_ground_truth(
         n_tries=n_tries,
         n_rejected=rejected,
     )
-    return out_points, out_boxes, out_names, params
+    return pasted, out_boxes, out_names, params
 
 
 def random_flip(
@@ -1151,7 +1227,9 @@ def flip_rotate_scale(
 
     Parameters
     ----------
-    points : ndarray of shape (N, >=3)
+    points : ndarray of shape (N, >=3), or PastedScene
+        A :class:`PastedScene` is transformed as its ``assemble()`` (the same rows), without
+        the copy: with ``region`` the compiled pass reads its parts.
     boxes : ndarray of shape (M, 7)
     rng : numpy.random.Generator
     flip_p : float
@@ -1174,7 +1252,13 @@ def flip_rotate_scale(
     boxes : ndarray of shape (M, 7)
     params : GlobalParams
     """
-    pts, bxs = _check_scene(points, boxes)
+    pasted = points if isinstance(points, PastedScene) else None
+    if pasted is not None and not (
+        numba_enabled() and region is not None and pasted.scene.dtype == np.float32
+        and pasted.scene.ndim == 2 and pasted.scene.shape[1] == 4 and len(pasted.scene)
+    ):
+        points, pasted = pasted.assemble(copy=False), None  # the numpy code takes the frame
+    pts, bxs = _check_scene(points if pasted is None else pasted.scene, boxes)
     if not 0.0 <= flip_p <= 1.0:
         raise ValueError(f"random_flip: p must be in [0, 1], got {flip_p}")
     flipped = bool(rng.random() < flip_p)
@@ -1207,10 +1291,16 @@ def flip_rotate_scale(
         if pts.shape[1] == 4:  # x, y, z, intensity: every lidar frame of this project
             bounds = (region.x_min_m, region.x_max_m, region.y_min_m, region.y_max_m,
                       region.z_min_m, region.z_max_m)
-            n = _compiled_flip_rotate_scale_crop()(
-                pts, flipped, float(c), float(s), np.float32(factor),
-                *(np.float32(v) for v in bounds), out,
-            )
+            kernel = _compiled_flip_rotate_scale_crop()
+            args = (flipped, float(c), float(s), np.float32(factor),
+                    *(np.float32(v) for v in bounds))
+            if pasted is None:
+                n = kernel(pts, _NO_SKIP, *args, out)
+                return out[:n], bxs, drawn
+            # the scene's kept rows, then the pasted objects': the rows of pasted.assemble()
+            out = np.empty((len(pts) + len(pasted.added), 4), np.float32)
+            n = kernel(pts, _NO_SKIP if pasted.removed is None else pasted.removed, *args, out)
+            n += kernel(pasted.added, _NO_SKIP, *args, out[n:])
             return out[:n], bxs, drawn
     x = pts[:, 0].astype(np.float64)
     y = pts[:, 1].astype(np.float64)
@@ -1260,6 +1350,7 @@ def _compiled_flip_rotate_scale():
 def _compiled_flip_rotate_scale_crop():
     """:func:`_compiled_flip_rotate_scale`'s point, then ``BevGrid.contains`` of it (float32
     bounds), with the kept rows written one after another into ``out``; returns their count.
+    Rows where ``skip`` (N,) is True are left out as well (``skip`` of length 0: none).
     Every row is written and the write position advances only for a kept one, so the loop has
     no branch on the test. For points of 4 columns only, copied by name: with a loop over the
     columns after z (any column count) the pass took 1.81 instead of 1.00 ms per KITTI sweep;
@@ -1267,8 +1358,9 @@ def _compiled_flip_rotate_scale_crop():
     import numba
 
     @numba.njit(cache=True, nogil=True)
-    def kernel(p, flipped, c, s, factor, x0, x1, y0, y1, z0, z1, out):
+    def kernel(p, skip, flipped, c, s, factor, x0, x1, y0, y1, z0, z1, out):
         w = 0
+        has_skip = skip.shape[0] > 0
         for k in range(p.shape[0]):
             x = np.float64(p[k, 0])
             y = np.float64(p[k, 1])
@@ -1281,7 +1373,10 @@ def _compiled_flip_rotate_scale_crop():
             out[w, 1] = b
             out[w, 2] = z
             out[w, 3] = p[k, 3]
-            w += (a >= x0) & (a < x1) & (b >= y0) & (b < y1) & (z >= z0) & (z < z1)
+            keep = (a >= x0) & (a < x1) & (b >= y0) & (b < y1) & (z >= z0) & (z < z1)
+            if has_skip:  # the same for every row: LLVM takes the test out of the loop
+                keep &= not skip[k]
+            w += keep
         return w
 
     return kernel

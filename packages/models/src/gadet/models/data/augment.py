@@ -155,12 +155,12 @@ def augment_frame(
     sampled = None
     if gt_database is not None and any(int(v) > 0 for v in settings.gt_samples.values()):
         ground = encoder.scene_ground(points, rng=rng)
-        points, boxes, new_names, sampled = aug.sample_ground_truth(
+        # the points stay in parts: flip_rotate_scale below writes the frame in its own pass
+        points, boxes, new_names, sampled = aug.sample_ground_truth_parts(
             points, boxes, names, ground, gt_database.points, gt_database.boxes, gt_database.names,
             quotas={k: int(v) for k, v in settings.gt_samples.items()},
             min_points=settings.gt_min_points, rng=rng,
             bridge_cells=ring_gap_cells(ground, settings.gt_ground_gap_m),
-            copy=False,  # flip_rotate_scale below makes the new array; the input is only read
         )
         names = tuple(new_names)
     # random_flip, random_rotation and random_scale in one pass (the same draws and arrays)
