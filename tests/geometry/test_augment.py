@@ -647,3 +647,22 @@ def test_pasted_scene_transforms_as_its_assembled_frame(flag, monkeypatch):
                 assert d1 == d2 and len(got) > 0
     finally:
         _jit.numba_enabled.cache_clear()
+
+
+def test_database_index_pools_and_cache():
+    """Each class's pool is the entries of that class with enough points, in order; tuples are
+    indexed once (the same index for the same tuples), lists every call."""
+    from gadet.geometry.augment import _database_index
+
+    rng = np.random.default_rng(0)
+    names = tuple(rng.choice(["Car", "Pedestrian", "Cyclist"], 500).tolist())
+    points = tuple(np.zeros((int(n), 4), np.float32) for n in rng.integers(0, 40, 500))
+    index = _database_index(points, names)
+    for cls in ("Car", "Pedestrian", "Cyclist", "Truck"):
+        for floor in (0, 5, 30):
+            want = [i for i, n in enumerate(names) if n == cls and len(points[i]) >= floor]
+            assert index.pool(cls, floor).tolist() == want
+    assert _database_index(points, names) is index
+    assert _database_index(points, tuple(names)) is index  # tuple() of a tuple is itself
+    assert _database_index(list(points), names) is not index
+    assert _database_index(points[:-1], names[:-1]) is not index

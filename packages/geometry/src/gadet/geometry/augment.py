@@ -77,6 +77,9 @@ DEFAULT_FOOTPRINT_STEP_M = 0.2
 DEFAULT_MAX_GROUND_RANGE_M = 0.25
 DEFAULT_GROUND_TOLERANCE_M = 0.2
 DEFAULT_TRIES_PER_OBJECT = 8
+#: Four objects per slot: on the 9 KITTI sweeps about a third of the drawn objects fit
+#: somewhere, so four draws fill a slot most of the time.
+DEFAULT_OBJECTS_PER_SLOT = 4
 MIN_GROUND_POINTS = 3
 MAX_BOTTOM_SEARCH_M = 0.5
 FOOTPRINT_MARGIN_M = 0.25
@@ -733,6 +736,48 @@ def _place_object(
     return -1, float("nan"), len(cands)
 
 
+@dataclass(frozen=True)
+class _DatabaseIndex:
+    """The database's point counts ``sizes`` (D,) and each class's entries, in order."""
+
+    sizes: np.ndarray
+    by_class: dict
+
+    @staticmethod
+    def of(points: Sequence[np.ndarray], names: Sequence[str]) -> _DatabaseIndex:
+        sizes = np.fromiter((len(x) for x in points), np.int64, len(points))
+        by_class: dict[str, list[int]] = {}
+        for i, n in enumerate(names):
+            by_class.setdefault(n, []).append(i)
+        return _DatabaseIndex(sizes, {n: np.array(v, np.int64) for n, v in by_class.items()})
+
+    def pool(self, cls: str, min_points: int) -> np.ndarray:
+        """(P,) int64: the entries of class ``cls`` with at least ``min_points`` points."""
+        idx = self.by_class.get(cls, np.zeros(0, np.int64))
+        return idx[self.sizes[idx] >= min_points]
+
+
+#: The last databases' indexes, by the identity of their names and points tuples (held here,
+#: so that an id is not reused while cached).
+_DATABASE_INDEXES: dict[int, tuple[tuple, tuple, _DatabaseIndex]] = {}
+
+
+def _database_index(points: Sequence[np.ndarray], names: tuple[str, ...]) -> _DatabaseIndex:
+    """:meth:`_DatabaseIndex.of`, made once per database given as tuples (``GtDatabase``'s
+    fields): a pass over every entry per frame costs milliseconds for a full KITTI database
+    (about 20k objects). Lists, which may change between calls, are indexed every call."""
+    if not (isinstance(points, tuple) and isinstance(names, tuple)):
+        return _DatabaseIndex.of(points, names)
+    hit = _DATABASE_INDEXES.get(id(names))
+    if hit is not None and hit[0] is names and hit[1] is points:
+        return hit[2]
+    index = _DatabaseIndex.of(points, names)
+    if len(_DATABASE_INDEXES) >= 4:
+        _DATABASE_INDEXES.pop(next(iter(_DATABASE_INDEXES)))
+    _DATABASE_INDEXES[id(names)] = (names, points, index)
+    return index
+
+
 class _Taken:
     """The boxes a candidate may not overlap (the scene's, then each placed one), with what the
     overlap test reads of them, in arrays of a fixed capacity filled in place.
@@ -980,6 +1025,7 @@ def sample_ground_truth_parts(
     min_points: int | Mapping[str, int],
     rng: np.random.Generator,
     tries_per_object: int = DEFAULT_TRIES_PER_OBJECT,
+    objects_per_slot: int = DEFAULT_OBJECTS_PER_SLOT,
     footprint_step_m: float = DEFAULT_FOOTPRINT_STEP_M,
     max_ground_range_m: float = DEFAULT_MAX_GROUND_RANGE_M,
     ground_tolerance_m: float = DEFAULT_GROUND_TOLERANCE_M,
@@ -1011,6 +1057,11 @@ def sample_ground_truth_parts(
     rng : numpy.random.Generator
     tries_per_object : int
         New azimuths tried per drawn database object before giving it up.
+    objects_per_slot : int
+        Database objects drawn per missing object of a class, at most (``>= 1``): a class short
+        of ``need`` objects tries at most ``objects_per_slot * need`` of its pool, each at
+        ``tries_per_object`` azimuths, so that the work per frame does not grow with the
+        database (OpenPCDet draws ``need`` objects and keeps those that fit).
     footprint_step_m, max_ground_range_m, ground_tolerance_m : float
         The free-ground test (module docstring, steps 2 and 3).
     azimuth_range_rad : (float, float)
@@ -1044,6 +1095,9 @@ def sample_ground_truth_parts(
             f"database: {len(database_points)} point sets, {len(db_boxes)} boxes and "
             f"{len(db_names)} names; they must match"
         )
+    if int(objects_per_slot) < 1:
+        raise ValueError(f"objects_per_slot must be >= 1, got {objects_per_slot}")
+    objects_per_slot = int(objects_per_slot)
     lo, hi = azimuth_range_rad
     if not hi > lo:
         raise ValueError(
@@ -1060,23 +1114,24 @@ def sample_ground_truth_parts(
     taken = _Taken(b, sum(max(int(v), 0) for v in quotas.values()))
     n_tries = 0
     rejected = {"ground": 0, "overlap": 0, "occupied": 0}
-    db_sizes = np.array([len(x) for x in database_points], np.int64)
+    db_index = _database_index(database_points, db_names)
 
     for cls in sorted(quotas):
         need = int(quotas[cls]) - sum(n == cls for n in names)
         floor_pts = min_points.get(cls, 0) if isinstance(min_points, Mapping) else int(min_points)
-        pool = np.array(
-            [i for i, n in enumerate(db_names) if n == cls and db_sizes[i] >= floor_pts], np.int64
-        )
+        pool = db_index.pool(cls, floor_pts)
         if need <= 0 or len(pool) == 0:
             continue
         placed_cls = 0
         order = rng.permutation(pool)
+        # at most objects_per_slot objects per slot of the quota: without a bound a frame with
+        # little free ground tried the whole pool (16k cars of a full KITTI database)
+        limit = min(len(order), objects_per_slot * need)
         pos = 0  # objects of ``order`` visited so far
-        while pos < len(order) and placed_cls < need:
+        while pos < limit and placed_cls < need:
             # The objects are tested a chunk at a time: their azimuths are drawn together (the
             # same numbers as one draw per object) and their footprints read in one look-up.
-            chunk = order[pos : pos + max(_MIN_CHUNK, 2 * (need - placed_cls))]
+            chunk = order[pos : min(limit, pos + max(_MIN_CHUNK, 2 * (need - placed_cls)))]
             before = rng.bit_generator.state
             # every try's azimuth is drawn up front, so the draws do not depend on the scene
             azimuths = rng.uniform(lo, hi, (len(chunk), tries_per_object))
