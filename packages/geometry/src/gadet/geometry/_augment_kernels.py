@@ -105,11 +105,9 @@ def _inside(xyz, k, cx, cy, r, box, cos, sin):
 
 
 @numba.njit(cache=True, nogil=True)
-def footprint_ground(cx, cy, cos, sin, u, v, starts, max_range_m, x0, y0, inv_cell, n_x, n_y,
-                     height, reach, k2, known, memo, out):
+def footprint_ground(cx, cy, cos, sin, u, v, starts, max_range_m, surface, out):
     """``_local_ground_many`` on a :class:`~gadet.geometry.ground.GroundSurface`, without the
-    sample arrays: per candidate, its footprint samples' heights (the compiled ``height_at``),
-    then ``centre if isfinite(centre) and max - min <= max_range_m else NaN``.
+    sample arrays: :func:`footprint_height` of every candidate.
 
     Parameters
     ----------
@@ -120,13 +118,27 @@ def footprint_ground(cx, cy, cos, sin, u, v, starts, max_range_m, x0, y0, inv_ce
     starts : ndarray of shape (C + 1,), int64
         Object ``k``'s offsets are ``u[starts[k] : starts[k + 1]]``.
     max_range_m : float
-    x0, y0, inv_cell, n_x, n_y, height :
-        ``GroundSurface._compiled_lookup()``.
-    reach, k2, known, memo :
-        Read the surface grown ``sqrt(k2)`` cells into its empty cells (:func:`bridged_height`;
-        ``reach`` < 0: the surface as it is).
+    surface : tuple
+        ``_FootprintArgs.surface``.
     out : ndarray of shape (C, T), float64
         Out.
+    """
+    n_obj, n_try = cx.shape
+    for k in range(n_obj):
+        for t in range(n_try):
+            out[k, t] = footprint_height(cx[k, t], cy[k, t], cos[k, t], sin[k, t], u, v,
+                                         starts[k], starts[k + 1], max_range_m, surface)
+
+
+@numba.njit(cache=True, nogil=True)
+def footprint_height(x, y, c, s, u, v, q0, q1, max_range_m, surface):
+    """One candidate's footprint test: the ground height at its centre ``(x, y)`` when every
+    sample ``q0 <= q < q1`` of its footprint (yaw's cos and sin ``c``, ``s``) has a height and
+    their spread is at most ``max_range_m``, else NaN.
+
+    ``surface`` is ``(x0, y0, inv_cell, bits of float32(n_x), bits of float32(n_y), height,
+    reach, k2, known, memo)``: the compiled ``height_at`` of the surface, grown ``sqrt(k2)``
+    cells into its empty cells (:func:`bridged_height`) when ``reach >= 0``.
 
     Notes
     -----
@@ -136,34 +148,21 @@ def footprint_ground(cx, cy, cos, sin, u, v, starts, max_range_m, x0, y0, inv_ce
     scan stops at the first sample that decides the answer (a non-finite height, or a spread
     already above the range, which later samples can only widen), since most candidates fail.
     """
-    bx = _bits(np.float32(n_x))
-    by = _bits(np.float32(n_y))
-    n_obj, n_try = cx.shape
-    for k in range(n_obj):
-        for t in range(n_try):
-            x = cx[k, t]
-            y = cy[k, t]
-            c = cos[k, t]
-            s = sin[k, t]
-            centre = np.float64(_sample_height(x, y, x0, y0, inv_cell, bx, by, height, reach,
-                                               k2, known, memo))
-            out[k, t] = np.nan
-            if not math.isfinite(centre):
-                continue
-            lo = np.inf
-            hi = -np.inf
-            ok = True
-            for q in range(starts[k], starts[k + 1]):
-                h = np.float64(_sample_height(x + c * u[q] - s * v[q], y + s * u[q] + c * v[q],
-                                              x0, y0, inv_cell, bx, by, height, reach, k2,
-                                              known, memo))
-                lo = min(lo, h)
-                hi = max(hi, h)
-                if not (math.isfinite(h) and hi - lo <= max_range_m):
-                    ok = False  # NaN, or already too uneven: the whole footprint fails too
-                    break
-            if ok:
-                out[k, t] = centre
+    x0, y0, inv_cell, bx, by, height, reach, k2, known, memo = surface
+    centre = np.float64(_sample_height(x, y, x0, y0, inv_cell, bx, by, height, reach, k2,
+                                       known, memo))
+    if not math.isfinite(centre):
+        return np.nan
+    lo = np.inf
+    hi = -np.inf
+    for q in range(q0, q1):
+        h = np.float64(_sample_height(x + c * u[q] - s * v[q], y + s * u[q] + c * v[q], x0, y0,
+                                      inv_cell, bx, by, height, reach, k2, known, memo))
+        lo = min(lo, h)
+        hi = max(hi, h)
+        if not (math.isfinite(h) and hi - lo <= max_range_m):
+            return np.nan  # NaN, or already too uneven: the whole footprint fails too
+    return centre
 
 
 @numba.njit(cache=True, nogil=True, inline="always")

@@ -296,6 +296,49 @@ def _footprint_ground(ground, bridge_cells: float) -> tuple[object, _Bridge | No
     return ground.fill(bridge_cells), None
 
 
+@dataclass(frozen=True)
+class _FootprintArgs:
+    """What the compiled footprint test reads for a chunk of candidates (C, T, 7): ``np.cos``
+    and ``np.sin`` of their yaws (C, T), every object's box-frame sample offsets ``u``, ``v``
+    one after another (object ``k``'s: ``starts[k] : starts[k + 1]``), and ``surface``, the
+    ground's compiled look-up and the bridge's arguments (``_augment_kernels.footprint_height``).
+    """
+
+    cos: np.ndarray
+    sin: np.ndarray
+    u: np.ndarray
+    v: np.ndarray
+    starts: np.ndarray
+    surface: tuple
+
+    @staticmethod
+    def of(ground, cands: np.ndarray, step_m: float,
+           bridge: _Bridge | None) -> _FootprintArgs | None:
+        """The arguments, or None where the compiled test does not take ``ground`` (numba off,
+        not exactly a :class:`~gadet.geometry.ground.GroundSurface`, not float32)."""
+        n_obj = len(cands)
+        if not (numba_enabled() and type(ground) is GroundSurface and n_obj):
+            return None
+        lookup = ground._compiled_lookup()
+        if lookup is None:
+            return None
+        x0, y0, inv_cell, n_x, n_y, height = lookup
+        grids = _object_grids(cands, step_m)
+        starts = np.zeros(n_obj + 1, np.int64)
+        np.cumsum([g[0].shape[1] for g in grids], out=starts[1:])
+        bits = (np.float32(n_x).view(np.uint32), np.float32(n_y).view(np.uint32))
+        return _FootprintArgs(
+            # the very calls of _footprints_xy (NumPy's SIMD cos may round otherwise on other
+            # strides)
+            cos=np.cos(cands[:, :, 6:7])[..., 0], sin=np.sin(cands[:, :, 6:7])[..., 0],
+            u=np.concatenate([g[0][0] for g in grids]),
+            v=np.concatenate([g[1][0] for g in grids]),
+            starts=starts,
+            surface=(x0, y0, inv_cell, *bits, height,
+                     *(_NO_BRIDGE if bridge is None else bridge.arguments())),
+        )
+
+
 def _local_ground_many(
     ground, cands: np.ndarray, *, step_m: float, max_range_m: float,
     bridge: _Bridge | None = None,
@@ -311,23 +354,15 @@ def _local_ground_many(
     heights and tests), through ``bridge`` when given (:func:`_footprint_ground`).
     """
     n_obj, n_try = cands.shape[:2]
-    lookup = ground._compiled_lookup() if (
-        numba_enabled() and type(ground) is GroundSurface and n_obj) else None
-    if lookup is not None:
+    args = _FootprintArgs.of(ground, cands, step_m, bridge)
+    if args is not None:
         from gadet.geometry import _augment_kernels  # imports numba
 
-        grids = _object_grids(cands, step_m)
-        starts = np.zeros(n_obj + 1, np.int64)
-        np.cumsum([g[0].shape[1] for g in grids], out=starts[1:])
         out = np.empty((n_obj, n_try))
         _augment_kernels.footprint_ground(
             np.ascontiguousarray(cands[:, :, 0]), np.ascontiguousarray(cands[:, :, 1]),
-            # the very calls of _footprints_xy (NumPy's SIMD cos may round otherwise on
-            # other strides)
-            np.cos(cands[:, :, 6:7])[..., 0], np.sin(cands[:, :, 6:7])[..., 0],
-            np.concatenate([g[0][0] for g in grids]), np.concatenate([g[1][0] for g in grids]),
-            starts, float(max_range_m), *lookup,
-            *(_NO_BRIDGE if bridge is None else bridge.arguments()), out,
+            args.cos, args.sin, args.u, args.v, args.starts, float(max_range_m), args.surface,
+            out,
         )
         return out
     assert bridge is None, "a _Bridge is made only for the compiled look-up"
