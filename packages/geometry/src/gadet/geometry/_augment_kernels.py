@@ -370,7 +370,8 @@ def _percentile(zs, n, q):
 
 
 @numba.njit(cache=True, nogil=True)
-def place_chunk(cands, z0, cos, sin, k0, t0, t0_clear, need, placed, taken, t_cos, t_sin,
+def place_chunk(cands, z0, z0_known, foot_u, foot_v, foot_starts, surface, cos, sin, k0, t0,
+                t0_clear, need, placed, taken, t_cos, t_sin,
                 t_hx, t_hy, n_taken, scene_ready, order, starts, ix_x0, ix_y0, ix_cell, n_a,
                 n_b, span_margin, xyz, is_ground, labeller, z_buf, max_range_m,
                 separation_margin,
@@ -386,8 +387,16 @@ def place_chunk(cands, z0, cos, sin, k0, t0, t0_clear, need, placed, taken, t_co
     ----------
     cands : ndarray of shape (C, T, 7), float64
         The chunk's candidate boxes (no z yet).
-    z0, cos, sin : ndarray of shape (C, T), float64
-        Footprint heights (NaN: not all ground) and ``np.cos``, ``np.sin`` of the yaws.
+    z0 : ndarray of shape (C, T), float64
+        Footprint heights (NaN: not all ground); when not ``z0_known``, written here as each try
+        is reached (:func:`footprint_height` with ``foot_u``, ``foot_v``, ``foot_starts`` and
+        ``surface``, as :func:`footprint_ground` would), so that the tries after a fit and the
+        objects after the quota fills are never tested.
+    z0_known : bool
+    foot_u, foot_v, foot_starts, surface :
+        ``_FootprintArgs`` of the chunk (any arrays and tuple of their types when ``z0_known``).
+    cos, sin : ndarray of shape (C, T), float64
+        ``np.cos``, ``np.sin`` of the yaws.
     k0, t0 : int
         Where to start (0, 0, or where an earlier call returned).
     t0_clear : bool
@@ -427,6 +436,11 @@ def place_chunk(cands, z0, cos, sin, k0, t0, t0_clear, need, placed, taken, t_co
         if placed >= need:
             return PLACE_DONE, k, 0, placed, n_taken
         for t in range(t0 if k == k0 else 0, n_try):
+            resumed = t0_clear and k == k0 and t == t0  # past the footprint and overlap tests
+            if not (z0_known or resumed):
+                z0[k, t] = footprint_height(cands[k, t, 0], cands[k, t, 1], cos[k, t], sin[k, t],
+                                            foot_u, foot_v, foot_starts[k], foot_starts[k + 1],
+                                            max_range_m, surface)
             if not math.isfinite(z0[k, t]):
                 counts[0] += 1
                 counts[3] += 1
@@ -434,7 +448,7 @@ def place_chunk(cands, z0, cos, sin, k0, t0, t0_clear, need, placed, taken, t_co
             cand = cands[k, t]
             c = cos[k, t]
             s = sin[k, t]
-            if not (t0_clear and k == k0 and t == t0):
+            if not resumed:
                 state = _overlap_state(cand, c, s, taken, t_cos, t_sin, t_hx, t_hy, n_taken,
                                        separation_margin)
                 if state == 1:

@@ -280,6 +280,10 @@ class _Bridge:
 
 #: The bridge arguments of footprint_ground for "the surface as it is".
 _NO_BRIDGE = (-1, 0.0, np.zeros((1, 1), bool), np.zeros((1, 1), np.float32))
+#: place_chunk's footprint arguments when it is given the heights (never read).
+_NO_FOOTPRINT = (np.zeros(1), np.zeros(1), np.zeros(2, np.int64),
+                 (np.float32(0), np.float32(0), np.float32(1), np.uint32(0), np.uint32(0),
+                  np.zeros((1, 1), np.float32), *_NO_BRIDGE))
 
 
 def _footprint_ground(ground, bridge_cells: float) -> tuple[object, _Bridge | None]:
@@ -847,8 +851,8 @@ class _Taken:
 
 
 def _place_chunk_compiled(
-    scene: _Scene, cands: np.ndarray, z0: np.ndarray, need: int, taken: _Taken,
-    rejected: dict, *, max_range_m: float,
+    scene: _Scene, cands: np.ndarray, z0: np.ndarray | None, need: int, taken: _Taken,
+    rejected: dict, *, max_range_m: float, foot: _FootprintArgs | None = None,
 ) -> tuple[int, int, np.ndarray, np.ndarray]:
     """The placement loop of one chunk of objects (:func:`_place_object` per object until
     ``need`` are placed) in one compiled call, :func:`_augment_kernels.place_chunk`; the same
@@ -857,6 +861,7 @@ def _place_chunk_compiled(
     The kernel hands two things back to Python: the first point test (the scene's labels and
     index are then built, as lazily as before) and a pair of boxes within 1 mm of touching
     (:func:`_overlaps` decides it with the exact IoU). Placed boxes are added to ``taken``.
+    ``z0`` None: the kernel runs each try's footprint test (``foot``) when it reaches it.
 
     Returns
     -------
@@ -868,7 +873,12 @@ def _place_chunk_compiled(
     """
     from gadet.geometry import _augment_kernels as kernels  # imports numba
 
-    cos, sin = np.cos(cands[..., 6]), np.sin(cands[..., 6])
+    if foot is None:
+        cos, sin = np.cos(cands[:, :, 6:7])[..., 0], np.sin(cands[:, :, 6:7])[..., 0]
+        footprint = (z0, True, *_NO_FOOTPRINT)
+    else:
+        cos, sin = foot.cos, foot.sin
+        footprint = (np.empty(cands.shape[:2]), False, foot.u, foot.v, foot.starts, foot.surface)
     fit_t = np.full(len(cands), -1, np.int64)
     fit_bottom = np.full(len(cands), np.nan)
     counts = np.zeros(4, np.int64)
@@ -878,7 +888,8 @@ def _place_chunk_compiled(
     while True:
         ready = scene.ready
         status, k, t, placed, taken.n = kernels.place_chunk(
-            cands, z0, cos, sin, k, t, clear, need, placed, taken.boxes, taken.cos, taken.sin,
+            cands, *footprint, cos, sin, k, t, clear, need, placed, taken.boxes, taken.cos,
+            taken.sin,
             taken.hx, taken.hy, taken.n, ready, *scene.compiled_arrays(), float(max_range_m),
             _SEPARATION_MARGIN_M, column, box, fit_t, fit_bottom, counts,
         )
@@ -1173,14 +1184,17 @@ def sample_ground_truth_parts(
             srcs = db_boxes[chunk]
             angles = wrap_angle(azimuths - np.arctan2(srcs[:, 1:2], srcs[:, 0:1]))
             all_cands = _rotate_boxes_many(srcs, angles)
-            all_z0 = _local_ground_many(
+            foot = _FootprintArgs.of(foot_ground, all_cands, footprint_step_m, bridge) if (
+                compiled) else None
+            # with the compiled footprint test, each try's is made when the loop reaches it
+            all_z0 = None if foot is not None else _local_ground_many(
                 foot_ground, all_cands, step_m=footprint_step_m, max_range_m=max_ground_range_m,
                 bridge=bridge,
             )
             if compiled:
                 used, tested, fit_t, fit_bottom = _place_chunk_compiled(
                     scene, all_cands, all_z0, need - placed_cls, taken, rejected,
-                    max_range_m=max_ground_range_m)
+                    max_range_m=max_ground_range_m, foot=foot)
                 n_tries += tested
                 fits = [(k, int(fit_t[k]), float(fit_bottom[k]))
                         for k in np.flatnonzero(fit_t[:used] >= 0)]
