@@ -339,15 +339,24 @@ def _span(lo, hi, origin, cell_m, n, margin):
 
 
 @numba.njit(cache=True, nogil=True)
-def _query(box, c, s, want_ground, first_only, order, starts, ix_x0, ix_y0, ix_cell, n_a, n_b,
-           span_margin, xyz, is_ground, labeller, out_z):
-    """``_Scene.z_inside(box, ground=want_ground, first_only=...)``: its ``_kernel_query``
-    arguments computed here (the same float64 arithmetic), then :func:`box_points`."""
+def _query_cells(box, c, s, ix_x0, ix_y0, ix_cell, n_a, n_b, span_margin):
+    """``_Scene._kernel_query`` of ``box``: the index cells ``(a0, a1, b0, b1)`` under its
+    axis-aligned extent and its prefilter square's half edge ``r`` (the same float64
+    arithmetic)."""
     r = 0.5 * math.hypot(box[3], box[4]) + 1e-3
     rx = 0.5 * (box[3] * abs(c) + box[4] * abs(s))
     ry = 0.5 * (box[3] * abs(s) + box[4] * abs(c))
     a0, a1 = _span(box[0] - rx, box[0] + rx, ix_x0, ix_cell, n_a, span_margin)
     b0, b1 = _span(box[1] - ry, box[1] + ry, ix_y0, ix_cell, n_b, span_margin)
+    return a0, a1, b0, b1, r
+
+
+@numba.njit(cache=True, nogil=True)
+def _query(box, c, s, want_ground, first_only, order, starts, ix_x0, ix_y0, ix_cell, n_a, n_b,
+           span_margin, xyz, is_ground, labeller, out_z):
+    """``_Scene.z_inside(box, ground=want_ground, first_only=...)``: :func:`_query_cells`, then
+    :func:`box_points`."""
+    a0, a1, b0, b1, r = _query_cells(box, c, s, ix_x0, ix_y0, ix_cell, n_a, n_b, span_margin)
     return box_points(order, starts, n_b, a0, a1, b0, b1, xyz, is_ground, labeller, want_ground,
                       np.float32(box[0]), np.float32(box[1]), np.float32(r), box, c, s,
                       first_only, out_z)
@@ -375,7 +384,7 @@ def place_chunk(cands, z0, z0_known, foot_u, foot_v, foot_starts, surface, cos, 
                 t_hx, t_hy, n_taken, scene_ready, order, starts, ix_x0, ix_y0, ix_cell, n_a,
                 n_b, span_margin, xyz, is_ground, labeller, z_buf, max_range_m,
                 separation_margin,
-                column, box, fit_t, fit_bottom, counts):
+                column, box, fit_t, fit_bottom, counts, mark):
     """``sample_ground_truth``'s loop over one chunk of database objects, compiled.
 
     Object ``k`` of the chunk tries its candidates ``cands[k]`` in order and takes the first
@@ -424,6 +433,9 @@ def place_chunk(cands, z0, z0_known, foot_u, foot_v, foot_starts, surface, cos, 
         none, before the first call).
     counts : ndarray of shape (4,), int64
         In and out: the rejections ("ground", "overlap", "occupied") and the tries tested.
+    mark : ndarray of shape (N,) or (0,), bool
+        In and out: the scene points inside each placed box are marked (as
+        ``_Scene.mark_inside``), unless it has no rows.
 
     Returns
     -------
@@ -498,6 +510,11 @@ def place_chunk(cands, z0, z0_known, foot_u, foot_v, foot_starts, surface, cos, 
             t_hy[n_taken] = 0.5 * (box[3] * abs(s) + box[4] * abs(c))
             n_taken += 1
             placed += 1
+            if mark.shape[0] > 0:
+                a0, a1, b0, b1, r = _query_cells(box, c, s, ix_x0, ix_y0, ix_cell, n_a, n_b,
+                                                 span_margin)
+                mark_box_points(order, starts, n_b, a0, a1, b0, b1, xyz, np.float32(box[0]),
+                                np.float32(box[1]), np.float32(r), box, c, s, mark)
             break
     return PLACE_DONE, n_obj, 0, placed, n_taken
 

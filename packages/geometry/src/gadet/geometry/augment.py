@@ -463,6 +463,7 @@ _INDEX_CELL_M = 1.0
 #: the kernel never reads.
 _NO_LABELLER = (*(np.float32(0),) * 5, *(np.uint32(0),) * 3, np.zeros((1, 1), np.float32),
                 np.float32(0))
+_NO_MARK = np.zeros(0, bool)
 _NO_SCENE = (np.zeros(0, np.int64), np.zeros(2, np.int64), 0.0, 0.0, 1.0, 1, 1, _SPAN_MARGIN_M,
              np.zeros((0, 3), np.float32), np.zeros(0, bool), _NO_LABELLER,
              np.zeros(0, np.float32))
@@ -853,6 +854,7 @@ class _Taken:
 def _place_chunk_compiled(
     scene: _Scene, cands: np.ndarray, z0: np.ndarray | None, need: int, taken: _Taken,
     rejected: dict, *, max_range_m: float, foot: _FootprintArgs | None = None,
+    remove: np.ndarray | None = None,
 ) -> tuple[int, int, np.ndarray, np.ndarray]:
     """The placement loop of one chunk of objects (:func:`_place_object` per object until
     ``need`` are placed) in one compiled call, :func:`_augment_kernels.place_chunk`; the same
@@ -862,6 +864,8 @@ def _place_chunk_compiled(
     index are then built, as lazily as before) and a pair of boxes within 1 mm of touching
     (:func:`_overlaps` decides it with the exact IoU). Placed boxes are added to ``taken``.
     ``z0`` None: the kernel runs each try's footprint test (``foot``) when it reaches it.
+    ``remove`` (N,) bool: the scene points inside each placed box are marked there (float32
+    scenes, as :meth:`_Scene.mark_inside`).
 
     Returns
     -------
@@ -892,6 +896,7 @@ def _place_chunk_compiled(
             taken.sin,
             taken.hx, taken.hy, taken.n, ready, *scene.compiled_arrays(), float(max_range_m),
             _SEPARATION_MARGIN_M, column, box, fit_t, fit_bottom, counts,
+            _NO_MARK if remove is None else remove,
         )
         if status == kernels.PLACE_DONE:
             break
@@ -1158,6 +1163,8 @@ def sample_ground_truth_parts(
     heights: list[float] = []
     compiled = numba_enabled()
     taken = _Taken(b, sum(max(int(v), 0) for v in quotas.values()))
+    # the compiled loop marks the points each placed box replaces (float32 scenes)
+    remove = np.zeros(len(p), bool) if compiled and p.dtype == np.float32 else None
     n_tries = 0
     rejected = {"ground": 0, "overlap": 0, "occupied": 0}
     db_index = _database_index(database_points, db_names)
@@ -1194,7 +1201,7 @@ def sample_ground_truth_parts(
             if compiled:
                 used, tested, fit_t, fit_bottom = _place_chunk_compiled(
                     scene, all_cands, all_z0, need - placed_cls, taken, rejected,
-                    max_range_m=max_ground_range_m, foot=foot)
+                    max_range_m=max_ground_range_m, foot=foot, remove=remove)
                 n_tries += tested
                 fits = [(k, int(fit_t[k]), float(fit_bottom[k]))
                         for k in np.flatnonzero(fit_t[:used] >= 0)]
@@ -1227,9 +1234,10 @@ def sample_ground_truth_parts(
     k = len(placed_boxes)
     new_boxes = np.array(placed_boxes, np.float32).reshape(k, 7)
     if k:
-        remove = np.zeros(len(p), bool)
-        for box in np.asarray(placed_boxes):
-            scene.mark_inside(box, remove)
+        if remove is None:
+            remove = np.zeros(len(p), bool)
+            for box in np.asarray(placed_boxes):
+                scene.mark_inside(box, remove)
         objects = [np.asarray(database_points[i], np.float32) for i in placed_index]
         pasted = PastedScene(p, remove, _objects_in_scene(objects, placed_boxes, p.shape[1]))
         n_removed, n_added = int(remove.sum()), len(pasted.added)
