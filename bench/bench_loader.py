@@ -2,7 +2,11 @@
 """Loader throughput: decoded + augmented + encoded frames per second per core (issue 5).
 
 Usage: ``.venv/bin/python bench/bench_loader.py [--runs 3] [--frames 72] [--cell-size-m 0.2]
-[--no-gt-sampling] [--out PATH]``
+[--no-gt-sampling] [--database-copies K] [--out PATH]``
+
+The GT database of the 9 sweeps holds 24 objects (18 cars, 2 pedestrians, 2 cyclists), so
+GT sampling runs out of objects long before its quotas; ``--database-copies 834`` repeats it to
+the size of a full KITTI training database (about 20k objects), where the quotas bound the work.
 
 Each run is one training epoch of ``--frames`` frames. An epoch starts by filling the shuffle
 buffer (64 samples read and parsed before the first frame comes out), which training spreads
@@ -73,6 +77,18 @@ def write_kitti_shards(frames, out: Path) -> tuple[str, str | None]:
         for f in frames:
             w.write(frame_to_sample(f))
     return str(shard_dir), None
+
+
+def repeat_database(db, copies: int):
+    """``db`` (a ``GtDatabase``) with its entries repeated ``copies`` times: a database of a
+    full dataset's size, whose objects are the 9 sweeps' own."""
+    from gadet.datasets.shards.gt_database import GtDatabase
+
+    return GtDatabase(
+        points=db.points * copies, boxes=np.tile(db.boxes, (copies, 1)), names=db.names * copies,
+        frame_keys=db.frame_keys * copies, n_points=np.tile(db.n_points, copies),
+        splits=db.splits * copies,
+    )
 
 
 def stage_split(
@@ -170,6 +186,9 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--cell-size-m", type=float, default=0.2)
     parser.add_argument("--no-gt-sampling", action="store_true",
                         help="augment without GT sampling (flip, rotation and scale only)")
+    parser.add_argument("--database-copies", type=int, default=1,
+                        help="GT sampling from the 9 sweeps' database repeated this many times "
+                        "(834: about 20k objects, the size of a full KITTI training database)")
     parser.add_argument("--out", type=Path, default=RESULT)
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
@@ -187,6 +206,8 @@ def main(argv: list[str] | None = None) -> dict:
             gt_database_split="train", seed=0,
         )
         dm.setup("fit")
+        if args.database_copies > 1 and dm._gt_database is not None:
+            dm._gt_database = repeat_database(dm._gt_database, args.database_copies)
         end_to_end(dm, n_batches)  # warm-up (imports, page cache)
         runs = [end_to_end(dm, n_batches) for _ in range(args.runs)]
         fps = [f / s for s, f, _ in runs]
@@ -205,6 +226,7 @@ def main(argv: list[str] | None = None) -> dict:
         "gt_sampling": dm._gt_database is not None,
         "gt_samples": dict(dm.augment_settings.gt_samples) if dm._gt_database else {},
         "gt_ground_gap_m": dm.augment_settings.gt_ground_gap_m,
+        "gt_database_objects": len(dm._gt_database) if dm._gt_database is not None else 0,
         "gt_pasted_per_frame": {"mean": float(np.mean(pasted)) if pasted else 0.0,
                                 "min": int(min(pasted, default=0)),
                                 "max": int(max(pasted, default=0))},
