@@ -1,4 +1,4 @@
-"""Compiled point queries of GT sampling (numba; see :mod:`gadet.geometry._jit`).
+"""Compiled loops of GT sampling (numba; see :mod:`gadet.geometry._jit`).
 
 :func:`index_order` builds ``_PointIndex`` of :mod:`gadet.geometry.augment` by a counting sort
 (one pass to count, one to place) instead of NumPy's float cell keys and stable argsort: the same
@@ -10,6 +10,13 @@ square prefilter, the same float64 box test (``cos * dx + sin * dy`` with the ca
 and ``np.sin``, no fused multiply-add), so the same points pass (tests/geometry/test_augment.py
 compares the placements with and without numba). An occupancy query stops at the first point
 inside, which is most of the saving: a rejected candidate usually holds hundreds.
+
+:func:`place_chunk` is ``sample_ground_truth``'s loop over a chunk of database objects and their
+tries (the footprint test, :func:`footprint_height`; the overlap test up to the exact IoU; the
+bottom height and the occupancy test, :func:`box_points`), in the order and the float64
+operations of the Python loop it replaced. :func:`bridged_height` reads the surface grown into
+its empty cells (``GroundSurface.fill``) at one cell. :func:`copy_unmarked` and
+:func:`to_scene_rows` assemble the pasted frame.
 """
 
 from __future__ import annotations
@@ -597,25 +604,35 @@ def bridged_height(i, j, height, reach, k2, known, memo):
 
 @numba.njit(cache=True, nogil=True)
 def _bridge_search(i, j, height, reach, k2):
-    """:func:`bridged_height` of an empty cell, searched."""
+    """:func:`bridged_height` of an empty cell, searched: the columns nearest first (``j``,
+    then ``j - 1``, ``j + 1``, ``j - 2``, ...), each outward from row ``i`` to its nearest valid
+    row, keeping the least ``(d^2, column)``. A column ``|dj|`` away holds nothing nearer than
+    ``dj^2``, so the search stops at the first column farther than the best so far; the key
+    keeps the leftmost of equally near columns whatever the order they are read in."""
     n0, n1 = height.shape
     best_d2 = np.int64(-1)
     best_row = 0
     best_col = 0
-    for c in range(max(j - reach, 0), min(j + reach, n1 - 1) + 1):
-        dj = np.int64(c - j)
-        left = k2 - np.float64(dj * dj)
+    for step in range(0, 2 * reach + 1):
+        dj = np.int64((step + 1) // 2)
+        c = j - dj if step % 2 == 1 else j + dj
+        dj2 = dj * dj
+        if np.float64(dj2) > k2 or (best_d2 >= 0 and dj2 > best_d2):
+            break
+        if c < 0 or c >= n1:
+            continue
+        left = k2 - np.float64(dj2)
         for d in range(0, reach + 1):
-            d2 = np.int64(d * d) + dj * dj
+            d2 = np.int64(d * d) + dj2
             if np.float64(d * d) > left or (best_d2 >= 0 and d2 > best_d2):
                 break
             row = -1
             if i - d >= 0 and height[i - d, c] == height[i - d, c]:
-                row = i - d
+                row = i - d  # the row before wins a tie within the column
             elif i + d < n0 and height[i + d, c] == height[i + d, c]:
                 row = i + d
             if row >= 0:
-                if best_d2 < 0 or d2 < best_d2:  # columns go left to right: ties keep the first
+                if best_d2 < 0 or d2 < best_d2 or (d2 == best_d2 and c < best_col):
                     best_d2 = d2
                     best_row = row
                     best_col = c

@@ -44,10 +44,18 @@ sample grid is cached per object size. The overlap test clips polygons only for 
 1 mm of touching (:func:`_overlaps`), and the bottom height's percentiles are NumPy's arithmetic
 without its per-call overhead (:func:`_percentiles`). Placements, points and draws are those of
 the direct computation, bit for bit (tests/geometry/test_augment.py keeps it as a reference).
-Where numba is installed the footprint test, the point queries and the removal of the replaced
-points are compiled loops (:mod:`gadet.geometry._augment_kernels`, the same results); on the 9
-KITTI sweeps at 0.2 m the placement path takes about 13 ms per frame.
-:func:`flip_rotate_scale` is the three global transforms in one pass, the same arrays.
+Where numba is installed the placement is compiled (:mod:`gadet.geometry._augment_kernels`,
+the same results): one call per chunk runs every try in order (its footprint test when the loop
+reaches it, the overlap test, the bottom height, the occupancy test) and marks the points a
+placed box replaces, handing back to Python only the first point test (to build the scene) and
+boxes within 1 mm of touching (the exact IoU). The point queries label the points they read
+instead of the whole frame, the ring-gap bridge (``bridge_cells``) is read cell by cell where a
+footprint touches it, and the pasted frame is left in parts (:class:`PastedScene`) for
+:func:`flip_rotate_scale`, the three global transforms in one pass (the same arrays), to write
+once. Each class tries at most ``objects_per_slot`` objects per missing one, and its pool is
+indexed once per database, so the work follows the quotas, not the database's size. On the 9
+KITTI sweeps at 0.2 m (a 24-object database) ``sample_ground_truth`` takes about 7 ms per frame;
+with a 20k-object database, which fills the quotas (26 objects pasted per frame), about 14.
 """
 
 from __future__ import annotations
