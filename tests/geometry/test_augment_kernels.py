@@ -81,6 +81,16 @@ def test_compiled_point_index_is_the_numpy_one(monkeypatch):
     assert a.starts[-1] == len(x) and np.all(np.diff(a.starts) >= 0)
 
 
+def _candidates(seed: int, n_obj: int = 12, n_try: int = 8) -> np.ndarray:
+    """(n_obj, n_try, 7) random candidate boxes within 20 m, each object's tries of one size."""
+    rng = np.random.default_rng(seed)
+    cands = np.zeros((n_obj, n_try, 7))
+    cands[:, :, :2] = rng.uniform(-20, 20, (n_obj, n_try, 2))
+    cands[:, :, 3:6] = rng.uniform([0.5, 0.5, 1.0], [5.0, 2.5, 2.0], (n_obj, 1, 3))
+    cands[:, :, 6] = rng.uniform(-np.pi, np.pi, (n_obj, n_try))
+    return cands
+
+
 def test_compiled_footprint_test_is_the_numpy_one(monkeypatch, repo_root):
     """_local_ground_many's compiled loop gives the sample arrays' heights and tests: the same
     centres where the footprint is ground and flat enough, NaN at the same candidates."""
@@ -90,12 +100,8 @@ def test_compiled_footprint_test_is_the_numpy_one(monkeypatch, repo_root):
     pts = np.fromfile(repo_root / KITTI, np.float32).reshape(-1, 4)
     # bridged over the ring gaps as GT sampling reads it, so that some footprints pass
     ground = estimate_ground_surface(pts, BevGrid(cell_size_m=0.2)).fill(5)
-    rng = np.random.default_rng(5)
-    n_obj, n_try = 12, 8
-    cands = np.zeros((n_obj, n_try, 7))
-    cands[:, :, :2] = rng.uniform(-20, 20, (n_obj, n_try, 2))
-    cands[:, :, 3:6] = rng.uniform([0.5, 0.5, 1.0], [5.0, 2.5, 2.0], (n_obj, 1, 3))
-    cands[:, :, 6] = rng.uniform(-np.pi, np.pi, (n_obj, n_try))
+    cands = _candidates(5)
+    n_obj, n_try = cands.shape[:2]
     runs = {}
     for flag in ("0", "1"):
         monkeypatch.setenv("GADET_NUMBA", flag)
@@ -117,12 +123,8 @@ def test_footprint_test_through_the_bridge_is_the_filled_surfaces(monkeypatch, r
 
     pts = np.fromfile(repo_root / KITTI, np.float32).reshape(-1, 4)
     ground = estimate_ground_surface(pts, BevGrid(cell_size_m=0.2))
-    rng = np.random.default_rng(6)
-    n_obj, n_try = 12, 8
-    cands = np.zeros((n_obj, n_try, 7))
-    cands[:, :, :2] = rng.uniform(-20, 20, (n_obj, n_try, 2))
-    cands[:, :, 3:6] = rng.uniform([0.5, 0.5, 1.0], [5.0, 2.5, 2.0], (n_obj, 1, 3))
-    cands[:, :, 6] = rng.uniform(-np.pi, np.pi, (n_obj, n_try))
+    cands = _candidates(6)
+    n_obj, n_try = cands.shape[:2]
     monkeypatch.setenv("GADET_NUMBA", "1")
     _jit.numba_enabled.cache_clear()
     try:
