@@ -23,6 +23,7 @@ Shapes: ``A`` anchors = classes x lattice x (along x) x lattice (along y) x yaws
 from __future__ import annotations
 
 import functools
+import threading
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
@@ -290,8 +291,9 @@ class LatticePlan:
             return np.ones(a, dtype=bool)
         if numba_enabled():
             keep = np.empty(a, dtype=bool)
-            _compiled_keep()(np.ascontiguousarray(cell_counts, dtype=np.int64), *self.corners,
-                             int(min_points), keep)
+            counts = np.ascontiguousarray(cell_counts, dtype=np.int64)
+            _compiled_keep()(counts, *self.corners, int(min_points), _table_scratch(counts.shape),
+                             keep)
             return keep
         table = _flat_integral(cell_counts)
         f11, f01, f10, f00 = self.corners
@@ -444,6 +446,19 @@ def _compiled_boxes():
     return kernel
 
 
+_TABLE = threading.local()
+
+
+def _table_scratch(shape: tuple[int, int]) -> np.ndarray:
+    """A per-thread ((n_x + 1) * (n_y + 1),) int64 summed-area table for the compiled pruning,
+    reused from frame to frame instead of a new zeroed 1.2 MB table per call (0.2 m grid)."""
+    n = (shape[0] + 1) * (shape[1] + 1)
+    buf = getattr(_TABLE, "buf", None)
+    if buf is None or len(buf) != n:
+        _TABLE.buf = buf = np.empty(n, np.int64)
+    return buf
+
+
 @functools.cache
 def _compiled_keep():
     """The numba kernel of the pruning: the summed-area table of the counts, then each anchor's
@@ -455,10 +470,14 @@ def _compiled_keep():
     import numba
 
     @numba.njit(cache=True, nogil=True)
-    def kernel(counts, f11, f01, f10, f00, min_points, keep):
+    def kernel(counts, f11, f01, f10, f00, min_points, table, keep):
         n_x, n_y = counts.shape
         row = n_y + 1
-        table = np.zeros((n_x + 1) * row, np.int64)
+        # the loop below writes every entry but the first row and the first column: only those
+        # are zeroed, not the whole table
+        table[:row] = 0
+        for i in range(1, n_x + 1):
+            table[i * row] = 0
         for i in range(n_x):
             acc = 0
             for j in range(n_y):
