@@ -29,6 +29,10 @@ import numpy as np
 from gadet.geometry._ground_kernels import _bits, point_is_ground
 from gadet.geometry._jit import kernel_jit
 
+# the bottom height's constants, compiled in as numba takes globals (augment imports this module
+# only inside its functions, so it is whole by then)
+from gadet.geometry.augment import FOOTPRINT_MARGIN_M, MAX_BOTTOM_SEARCH_M, MIN_GROUND_POINTS
+
 
 @numba.njit(cache=True, nogil=True)
 def box_points(order, starts, n_b, a0, a1, b0, b1, xyz, is_ground, labeller, want_ground, cx,
@@ -289,9 +293,6 @@ PLACE_NEED_SCENE = 1
 #: with the exact IoU.
 PLACE_UNSURE = 2
 
-_FOOTPRINT_MARGIN_M = 0.25  # augment.FOOTPRINT_MARGIN_M (asserted equal there)
-_MAX_BOTTOM_SEARCH_M = 0.5  # augment.MAX_BOTTOM_SEARCH_M
-_MIN_GROUND_POINTS = 3  # augment.MIN_GROUND_POINTS
 
 
 @numba.njit(cache=True, nogil=True)
@@ -482,13 +483,13 @@ def place_chunk(cands, z0, z0_known, foot_u, foot_v, foot_starts, surface, cos, 
             # the box bottom (augment._bottom_height)
             for q in range(7):
                 column[q] = cand[q]
-            column[3] += 2 * _FOOTPRINT_MARGIN_M
-            column[4] += 2 * _FOOTPRINT_MARGIN_M
+            column[3] += 2 * FOOTPRINT_MARGIN_M
+            column[4] += 2 * FOOTPRINT_MARGIN_M
             column[2] = z0[k, t]
-            column[5] = 2.0 * _MAX_BOTTOM_SEARCH_M
+            column[5] = 2.0 * MAX_BOTTOM_SEARCH_M
             n = _query(column, c, s, True, False, order, starts, ix_x0, ix_y0, ix_cell, n_a,
                        n_b, span_margin, xyz, is_ground, labeller, z_buf)
-            if n < _MIN_GROUND_POINTS:
+            if n < MIN_GROUND_POINTS:
                 counts[0] += 1
                 continue
             zs = z_buf[:n]

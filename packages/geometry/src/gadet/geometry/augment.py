@@ -664,7 +664,10 @@ class _Scene:
     def z_inside(self, box: np.ndarray, *, ground: bool, first_only: bool = False) -> np.ndarray:
         """z (float32) of the ground (or non-ground) points inside ``box``; with ``first_only``
         at most one (an occupancy test). The compiled query where numba is installed, else
-        ``near_xyz`` + ``points_in_boxes``; the same points either way."""
+        ``near_xyz`` + ``points_in_boxes``; the same points either way. With numba the
+        placement loop calls the same kernel itself (``place_chunk``): this compiled branch is
+        its one-query form, which tests/geometry/test_augment_kernels.py compares with the
+        numpy code."""
         if not numba_enabled():
             near = self.near_xyz(box, ground=ground)
             if not len(near):
@@ -699,7 +702,10 @@ class _Scene:
 
     def mark_inside(self, box: np.ndarray, mark: np.ndarray) -> None:
         """``mark[k] = True`` for the scene's points inside ``box``: ``near_index`` and
-        ``points_in_boxes``, or their compiled twin for float32 points (the same points)."""
+        ``points_in_boxes``, or their compiled twin for float32 points (the same points). With
+        numba, ``sample_ground_truth_parts`` marks float32 scenes inside ``place_chunk`` as it
+        places each box; this compiled branch is the kernel's one-box form (tested against
+        the numpy code)."""
         p = self._points
         if not (numba_enabled() and p.dtype == np.float32):
             idx = self.near_index(box)
@@ -1400,7 +1406,9 @@ def flip_rotate_scale(
 
     if not np.issubdtype(pts.dtype, np.floating):
         pts = pts.astype(np.float64)
-    out = np.empty(pts.shape, dtype=pts.dtype)
+    # a pasted scene's objects are written after its kept rows (the compiled crop below)
+    extra = 0 if pasted is None else len(pasted.added)
+    out = np.empty((len(pts) + extra, pts.shape[1]), dtype=pts.dtype)
     c, s = np.cos(angle), np.sin(angle)
     drawn = GlobalParams(FlipParams(flipped), RotationParams(angle), ScaleParams(factor))
     if numba_enabled() and pts.dtype == np.float32 and len(pts):
@@ -1414,13 +1422,11 @@ def flip_rotate_scale(
             kernel = _compiled_flip_rotate_scale_crop()
             args = (flipped, float(c), float(s), np.float32(factor),
                     *(np.float32(v) for v in bounds))
-            if pasted is None:
-                n = kernel(pts, _NO_SKIP, *args, out)
-                return out[:n], bxs, drawn
-            # the scene's kept rows, then the pasted objects': the rows of pasted.assemble()
-            out = np.empty((len(pts) + len(pasted.added), 4), np.float32)
-            n = kernel(pts, _NO_SKIP if pasted.removed is None else pasted.removed, *args, out)
-            n += kernel(pasted.added, _NO_SKIP, *args, out[n:])
+            # a pasted scene: its kept rows, then the pasted objects' (pasted.assemble()'s rows)
+            removed = None if pasted is None else pasted.removed
+            n = kernel(pts, _NO_SKIP if removed is None else removed, *args, out)
+            if pasted is not None:
+                n += kernel(pasted.added, _NO_SKIP, *args, out[n:])
             return out[:n], bxs, drawn
     x = pts[:, 0].astype(np.float64)
     y = pts[:, 1].astype(np.float64)
