@@ -19,9 +19,10 @@ from __future__ import annotations
 
 import argparse
 import datetime as dt
-import platform
 import sys
 from pathlib import Path
+
+from _machine import machine  # bench/, the script's folder, is on sys.path
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "pipelines"))
@@ -89,8 +90,7 @@ def main(argv: list[str] | None = None) -> int:
         "name": "ablation",
         "date": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
         "command": "python bench/ablation.py " + " ".join(argv or sys.argv[1:]),
-        "machine": {"cpu_count": __import__("os").cpu_count(), "platform": platform.platform(),
-                    "python": platform.python_version()},
+        "machine": machine(),
         "config": str(args.config.relative_to(REPO)) if args.config.is_relative_to(REPO)
         else str(args.config),
         "steps": args.steps or cfg["trainer"]["max_steps"],

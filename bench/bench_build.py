@@ -31,7 +31,6 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 import argparse  # noqa: E402
 import datetime as dt  # noqa: E402
 import json  # noqa: E402
-import platform  # noqa: E402
 import resource  # noqa: E402
 import shutil  # noqa: E402
 import sys  # noqa: E402
@@ -40,6 +39,7 @@ import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
+from _machine import machine  # noqa: E402  (bench/ is the script's folder, on sys.path)
 
 from gadet.datasets.shards import build_shards, open_source  # noqa: E402
 
@@ -159,11 +159,7 @@ def main(argv: list[str] | None = None) -> dict:
         "date": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
         "command": "python bench/bench_build.py "
         + " ".join(sys.argv[1:] if argv is None else argv),
-        "machine": {"processor": platform.processor(), "cpu_count": os.cpu_count(),
-                    "load_avg_1min_at_start": load_start,
-                    "load_avg_1min_at_end": round(os.getloadavg()[0], 2),
-                    "platform": platform.platform(), "python": platform.python_version(),
-                    "numpy": np.__version__},
+        "machine": machine(load_avg_1min_at_start=load_start),
         "results": results,
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -40,12 +40,12 @@ import argparse
 import datetime as dt
 import json
 import os
-import platform
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
+from _machine import machine  # bench/, the script's folder, is on sys.path
 
 REPO = Path(__file__).resolve().parents[1]
 DATA = REPO.parent / "shared" / "data" / "kitti_object" / "training"
@@ -272,16 +272,6 @@ def bench_inference(frames, export: bool) -> dict[str, dict]:
     return {v.ground: v.result() for v in variants}
 
 
-def machine() -> dict:
-    import torch
-
-    return {"processor": platform.processor(), "cpu_count": os.cpu_count(),
-            "platform": platform.platform(), "python": platform.python_version(),
-            "numpy": np.__version__, "torch": torch.__version__,
-            "torch_threads": torch.get_num_threads(),
-            "load_average_at_start": list(os.getloadavg())}
-
-
 def tune_malloc() -> dict:
     """Keep freed memory in the process (glibc ``mallopt``), as an allocator like jemalloc would.
 
@@ -355,7 +345,9 @@ def main(argv: list[str] | None = None) -> int:
 
     allocator = {"mallopt": "glibc defaults"} if args.default_malloc else tune_malloc()
     started = dt.datetime.now(dt.UTC).isoformat(timespec="seconds")
-    info = {**machine(), "allocator": allocator}
+    import torch
+
+    info = machine(torch_threads=torch.get_num_threads(), allocator=allocator)
     frames = load_frames(args.frames)
     results = {f"threads_{n}": run_all(frames, n, args.steps, not args.no_export)
                for n in args.threads}

@@ -19,8 +19,6 @@ import argparse
 import dataclasses
 import datetime as dt
 import json
-import os
-import platform
 import sys
 import tarfile
 import tempfile
@@ -28,6 +26,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from _machine import machine  # bench/, the script's folder, is on sys.path
 
 REPO = Path(__file__).resolve().parents[1]
 TARBALL = REPO.parent / "shared" / "data" / "kitti_object_training_labels_calib.tar.gz"
@@ -106,9 +105,7 @@ def main(argv: list[str] | None = None) -> dict:
         "name": "evaluator",
         "date": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
         "command": "python bench/bench_evaluator.py " + " ".join(argv or sys.argv[1:]),
-        "machine": {"processor": platform.processor(), "cpu_count": os.cpu_count(),
-                    "platform": platform.platform(), "python": platform.python_version(),
-                    "numpy": np.__version__},
+        "machine": machine(),
         "set": {"frames": args.frames, "gt_objects": sum(len(r) for r in gt),
                 "predictions": n_pred},
         "results": results,

@@ -34,7 +34,6 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 import argparse  # noqa: E402
 import datetime  # noqa: E402
 import json  # noqa: E402
-import platform  # noqa: E402
 import resource  # noqa: E402
 import sys  # noqa: E402
 import tempfile  # noqa: E402
@@ -43,6 +42,7 @@ from collections import Counter  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
+from _machine import machine  # noqa: E402  (bench/ is the script's folder, on sys.path)
 
 REPO = Path(__file__).resolve().parents[1]
 DATA = REPO.parent / "shared" / "data"
@@ -229,11 +229,12 @@ def _markdown(report: dict) -> str:
     def pct(v):
         return "-" if v is None else f"{100 * v:.2f} %"
 
+    m = report["machine"]
     lines = [f"# Ground benchmark ({report['date']})", "",
-             f"`{report['command']}`; machine: {report['machine']['cpu_count']} CPUs, "
-             f"pinned to CPU {report['machine']['pinned_cpu']}, load average "
-             f"{report['machine']['loadavg_before']} before / {report['machine']['loadavg_after']}"
-             " after.", ""]
+             f"`{report['command']}`; machine: {m['cpu']['model_name']} "
+             f"({m['cpu']['family_model']}), {m['cpu_count']} CPUs, pinned to CPU "
+             f"{m['pinned_cpu']}, load average {m['loadavg_before']} before / "
+             f"{m['load_avg_1_5_15']} after.", ""]
     for key, title in (("kitti_object", "9 KITTI object frames (full 360-degree sweeps)"),
                        ("synthetic_hilly", "synthetic hilly world (2 drives x 5 frames)")):
         sec = report[key]
@@ -365,17 +366,14 @@ def main(argv: list[str] | None = None) -> dict:
         "name": "ground",
         "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         "command": "python bench/bench_ground.py " + " ".join(argv or sys.argv[1:]),
-        "machine": {
-            "processor": platform.processor(), "cpu_count": os.cpu_count(), "pinned_cpu": cpu,
-            "platform": platform.platform(), "python": platform.python_version(),
-            "numpy": np.__version__, "loadavg_before": loadavg_before,
-            "loadavg_after": [round(x, 2) for x in os.getloadavg()],
-            "threads": {v: os.environ.get(v) for v in
-                        ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")},
-            "torch_imported": "torch" in sys.modules,
-            "numba_kernels": numba_enabled(),
-            "patchworkpp": patchworkpp_available()[1] or _patchwork_version(),
-        },
+        "machine": machine(
+            pinned_cpu=cpu, loadavg_before=loadavg_before,
+            threads={v: os.environ.get(v) for v in
+                     ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")},
+            torch_imported="torch" in sys.modules,
+            numba_kernels=numba_enabled(),
+            patchworkpp=patchworkpp_available()[1] or _patchwork_version(),
+        ),
         "runs": args.runs,
         "repeats": args.repeats,
         "kitti_object": {"report": kitti, "timing_runs": kitti_timing, "reference": reference,

@@ -31,7 +31,6 @@ import argparse
 import datetime as dt
 import json
 import os
-import platform
 import sys
 import tempfile
 import time
@@ -44,6 +43,7 @@ os.environ.setdefault("MKL_NUM_THREADS", "1")
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 import webdataset as wds  # noqa: E402
+from _machine import machine  # noqa: E402  (bench/ is the script's folder, on sys.path)
 
 REPO = Path(__file__).resolve().parents[1]
 KITTI = REPO.parent / "shared" / "data" / "kitti_object"
@@ -244,8 +244,7 @@ def main(argv: list[str] | None = None) -> dict:
                             for k, v in split.items() if v},
         "stage_sum_ms": stage_sum,
         "dominant_stage": max(stage_ms, key=stage_ms.get),
-        "machine": {"processor": platform.processor(), "cpu_count": os.cpu_count(),
-                    "python": platform.python_version(), "torch": torch.__version__},
+        "machine": machine(torch_threads=torch.get_num_threads()),
         "date": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
         "command": "python bench/bench_loader.py "
         + " ".join(sys.argv[1:] if argv is None else argv),

@@ -14,7 +14,6 @@ import argparse
 import datetime
 import json
 import os
-import platform
 import sys
 import tarfile
 import tempfile
@@ -22,6 +21,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from _machine import machine  # bench/, the script's folder, is on sys.path
 
 REPO = Path(__file__).resolve().parents[1]
 DATA = REPO.parent / "shared" / "data"
@@ -112,9 +112,7 @@ def main(argv: list[str] | None = None) -> dict:
         "name": "readers",
         "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         "command": "python bench/bench_readers.py " + " ".join(argv or sys.argv[1:]),
-        "machine": {"processor": platform.processor(), "cpu_count": os.cpu_count(),
-                    "pinned_cpu": cpu, "platform": platform.platform(),
-                    "python": platform.python_version(), "numpy": np.__version__},
+        "machine": machine(pinned_cpu=cpu),
         "results": results,
     }
     print(f"{'benchmark':<32} {'median':>11} {'p10':>11} {'p90':>11} {'target':>9}")

@@ -19,12 +19,12 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 import argparse  # noqa: E402
 import datetime  # noqa: E402
 import json  # noqa: E402
-import platform  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
+from _machine import machine  # noqa: E402  (bench/ is the script's folder, on sys.path)
 
 from gadet.datasets.synthetic import simulate_drive  # noqa: E402
 
@@ -77,9 +77,7 @@ def main(argv: list[str] | None = None) -> dict:
         "name": "simulate",
         "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         "command": "python bench/bench_simulate.py " + " ".join(argv or sys.argv[1:]),
-        "machine": {"processor": platform.processor(), "cpu_count": os.cpu_count(),
-                    "pinned_cpu": cpu, "platform": platform.platform(),
-                    "python": platform.python_version(), "numpy": np.__version__},
+        "machine": machine(pinned_cpu=cpu),
         "results": results,
     }
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
