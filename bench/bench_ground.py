@@ -43,6 +43,7 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 from _machine import machine  # noqa: E402  (bench/ is the script's folder, on sys.path)
+from _reference import naive_segment  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 DATA = REPO.parent / "shared" / "data"
@@ -54,29 +55,6 @@ TALL_Z_BAND_M = (-6.0, 3.0)  # the hilly road drops below the default band's -3 
 #: The surface's segmentation setting (gadet.geometry.ground.DEFAULT_FILL_PITS): pits narrower
 #: than 3 cells filled, 1.7 m window. The default (1.9 m, no fill) is the paper's method.
 SEGMENTATION = {"window_m": 1.7, "fill_pits": True}
-
-
-def naive_segment(points: np.ndarray, *, window_m: float, tolerance_m: float) -> np.ndarray:
-    """The textbook surface: float max per cell, scipy min filter, labels (timing reference)."""
-    from scipy import ndimage
-
-    from gadet.geometry.grid import BevGrid
-    from gadet.geometry.ground import window_cells
-
-    g = BevGrid()
-    n_x, n_y = g.shape
-    r = window_cells(window_m, g.cell_size_m)
-    i = np.floor((points[:, 0] - g.x_min_m) / g.cell_size_m).astype(np.int64)
-    j = np.floor((points[:, 1] - g.y_min_m) / g.cell_size_m).astype(np.int64)
-    z = points[:, 2]
-    inside = (i >= 0) & (i < n_x) & (j >= 0) & (j < n_y) & (z >= g.z_min_m) & (z < g.z_max_m)
-    hmap = np.full((n_x, n_y), -np.inf, dtype=np.float32)
-    np.maximum.at(hmap, (i[inside], j[inside]), z[inside])
-    hmap[np.isneginf(hmap)] = np.inf
-    surface = ndimage.minimum_filter(hmap, size=2 * r + 1, mode="constant", cval=np.inf)
-    labels = np.zeros(len(points), dtype=bool)
-    labels[inside] = z[inside] <= surface[i[inside], j[inside]] + tolerance_m
-    return labels
 
 
 def _spread(values) -> dict:

@@ -22,6 +22,10 @@ exists, flip, rotation, scale), encoding (crop, ground surface, BEV slices, anch
 
 Besides the end-to-end rate, each stage is timed alone on the same frames (the same calls the
 stream makes, in the same order), so that the split is honest about where the time goes.
+After each run the naive numpy/scipy ground surface is timed on the 9 frames
+(``bench/_reference.py``): the host's speed swings within minutes, and that workload's time on
+the issue's machine is known, so the record also gives each run's rate at that machine's speed
+(``host_speed``), an estimate quoted beside the measured rate.
 Writes ``bench/results/loader.json``.
 """
 
@@ -44,6 +48,7 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 import webdataset as wds  # noqa: E402
 from _machine import machine  # noqa: E402  (bench/ is the script's folder, on sys.path)
+from _reference import REFERENCE_NAIVE_MS, at_reference, naive_ms  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 KITTI = REPO.parent / "shared" / "data" / "kitti_object"
@@ -209,8 +214,14 @@ def main(argv: list[str] | None = None) -> dict:
         if args.database_copies > 1 and dm._gt_database is not None:
             dm._gt_database = repeat_database(dm._gt_database, args.database_copies)
         end_to_end(dm, n_batches)  # warm-up (imports, page cache)
-        runs = [end_to_end(dm, n_batches) for _ in range(args.runs)]
+        clouds = [f.points for f in frames]
+        naive_ms(clouds, repeats=1)  # warm-up
+        runs, naive = [], []
+        for _ in range(args.runs):  # each epoch beside a reading of the host's speed
+            runs.append(end_to_end(dm, n_batches))
+            naive.append(naive_ms(clouds))
         fps = [f / s for s, f, _ in runs]
+        fps_ref = [at_reference(r, n) for r, n in zip(fps, naive, strict=True)]
         split, pasted = stage_split(dm, dm._urls["train"], args.frames * args.runs, rng_seed=1)
 
     stage_ms = {k: float(np.median(v) * 1e3) for k, v in split.items() if v}
@@ -237,6 +248,14 @@ def main(argv: list[str] | None = None) -> dict:
             "median": float(np.median(fps)), "min": float(np.min(fps)), "max": float(np.max(fps)),
             "runs": fps,
         },
+        "host_speed": {
+            "what": "the naive numpy/scipy ground surface (bench/_reference.py) timed after each "
+                    "run on the 9 frames, ms per frame; the issue's machine: "
+                    f"{REFERENCE_NAIVE_MS} ms",
+            "naive_ms_per_run": naive,
+            "frames_per_s_at_reference_runs": fps_ref,
+            "frames_per_s_at_reference_median": float(np.median(fps_ref)),
+        },
         "target_frames_per_s_per_core": TARGET_FPS_PER_CORE,
         "meets_target": bool(np.median(fps) >= TARGET_FPS_PER_CORE),
         "stage_ms_median": stage_ms,
@@ -259,6 +278,8 @@ def main(argv: list[str] | None = None) -> dict:
     print(f"loader @ {args.cell_size_m} m, grid {dm.grid.shape}, GT sampling {gt_on}")
     print(f"  end to end: {np.median(fps):.1f} frames/s/core (min {np.min(fps):.1f}, "
           f"max {np.max(fps):.1f}; target {TARGET_FPS_PER_CORE:.0f})")
+    print(f"  host: naive surface {np.median(naive):.1f} ms/frame (the issue's machine "
+          f"{REFERENCE_NAIVE_MS:.0f}); at that speed {np.median(fps_ref):.1f} frames/s/core")
     print(f"  {'stage':<20}{'ms/frame':>10}{'share':>8}")
     for k, v in stage_ms.items():
         print(f"  {k:<20}{v:>10.2f}{v / stage_sum:>8.0%}")
