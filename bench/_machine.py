@@ -1,10 +1,11 @@
 """The machine facts every benchmark record carries.
 
-The project's CPU hosts differ from day to day (the same code has run the loader at 36 and at
-86 frames/s), and ``platform.processor()`` is empty on them. Each record therefore names the CPU
-as ``/proc/cpuinfo`` gives it, with its family and model numbers (a KVM guest shows only
-"AMD EPYC"), and the load average when the record was written, so that two records can be told
-apart by host before their figures are compared.
+The project's CPU host is a shared virtual machine whose speed swings by a factor of two within
+minutes (the same loader code gave 46 and 87 frames/s a quarter of an hour apart), and
+``platform.processor()`` is empty on it. Each record therefore names the CPU as
+``/proc/cpuinfo`` gives it, with its family and model numbers (a KVM guest shows only
+"AMD EPYC"), and the load average when the record was written. Neither tells a slow spell from
+a fast one on the same CPU; ``_reference.py``'s timing reference does.
 """
 
 from __future__ import annotations

@@ -1,8 +1,9 @@
 """The project's one timing reference: the naive numpy/scipy ground surface.
 
 Issue 4 states the speed of the machine its targets were set on by this one workload: "a naive
-numpy/scipy version takes about 14 ms here" (9 KITTI object frames, the default grid, one core).
-The project's own CPU hosts run it at 11 to 25 ms, and their speed drifts within minutes, so a
+numpy/scipy version takes about 14 ms here" (per frame, one core; we time it as
+``bench/bench_ground.py`` does, on the 9 KITTI object frames and the default grid).
+The project's own CPU host runs it at 10 to 25 ms, its speed swinging within minutes, so a
 benchmark that times the reference beside its own runs can state its figure at the issue
 machine's speed: ``value_per_s * naive_ms / REFERENCE_NAIVE_MS``. That is an estimate from one
 ratio (numpy's C loops and our compiled kernels need not slow down alike), quoted beside the
