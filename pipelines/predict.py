@@ -7,6 +7,17 @@ Usage::
         [--lidar-to-vehicle X Y Z ROLL PITCH YAW] [--label-dir DIR] [--device cpu] \\
         [--no-progress]
     gadet-predict --kitti-raw DATE/DATE_drive_NNNN_sync --out OUT.mcap --ckpt_path MODEL.ckpt
+    gadet-predict --kitti-object KITTI/object/training --out OUT_DIR [--fov camera|full] \\
+        [--no-pictures]
+
+Without ``--ckpt_path`` the weights shipped with gadet-models are used
+(:mod:`gadet.models.pretrained`: a Car detector trained on the synthetic world alone).
+
+``--kitti-object`` takes a KITTI object split folder (``velodyne/``, ``calib/``, and where present
+``image_2/``, ``label_2/``) or its parent, and writes into the folder ``--out``: ``label_2/``
+(KITTI lines with scores, ready for ``gadet-evaluate``), ``boxes_lidar/<id>.npy`` (lidar-frame
+boxes, score, class) and ``bev/<id>.png`` pictures of the detections (and the labels, where there
+are any); by default only the boxes in the camera's view (:mod:`gadet.models.kitti_predict`).
 
 ``--mcap`` reads ``foxglove.PointCloud`` (protobuf or JSON) or ROS 2
 ``sensor_msgs/msg/PointCloud2`` (:mod:`gadet.datasets.recordings`) and writes OUT.mcap: every
@@ -56,9 +67,16 @@ def build_parser() -> argparse.ArgumentParser:
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--mcap", type=Path, help="the recorded drive (MCAP)")
     src.add_argument("--kitti-raw", type=Path, help="a KITTI raw drive folder")
-    p.add_argument("--out", type=Path, required=True, help="the annotated MCAP to write")
-    p.add_argument("--ckpt_path", "--ckpt-path", type=Path, required=True, dest="ckpt_path",
-                   help="a checkpoint of gadet-train fit")
+    src.add_argument("--kitti-object", type=Path,
+                     help="a KITTI object split folder (velodyne/, calib/, ...) or its parent")
+    p.add_argument("--out", type=Path, required=True,
+                   help="the annotated MCAP to write (--kitti-object: the folder to write into)")
+    p.add_argument("--ckpt_path", "--ckpt-path", type=Path, dest="ckpt_path",
+                   help="a checkpoint of gadet-train fit (default: the shipped weights)")
+    p.add_argument("--fov", choices=("camera", "full"), default="camera",
+                   help="--kitti-object: keep the boxes in the camera's view (default) or all")
+    p.add_argument("--no-pictures", action="store_true",
+                   help="--kitti-object: no BEV pictures")
     p.add_argument("--topic", help="the lidar topic (default: the one point-cloud topic)")
     p.add_argument("--lidar-to-vehicle", nargs=6, type=float,
                    metavar=("X", "Y", "Z", "ROLL", "PITCH", "YAW"),
@@ -99,13 +117,22 @@ def _kitti_raw_drive(folder: Path):
 
 
 def run(args: argparse.Namespace):
-    """Annotate the recording; returns the :class:`AnnotateResult`."""
+    """Annotate the recording (an :class:`AnnotateResult`), or predict on a KITTI object folder
+    (a :class:`~gadet.models.kitti_predict.KittiPrediction`)."""
     from gadet.datasets.shards.detections_mcap import annotate_recording
     from gadet.models.infer import CheckpointDetector
+    from gadet.models.pretrained import pretrained_checkpoint
 
     if args.mcap is not None and not args.mcap.is_file():
         raise DataFormatError("no such MCAP file", path=args.mcap)
-    detector = CheckpointDetector(args.ckpt_path, device=args.device)
+    ckpt = args.ckpt_path if args.ckpt_path is not None else pretrained_checkpoint()
+    detector = CheckpointDetector(ckpt, device=args.device)
+    if args.kitti_object is not None:
+        from gadet.models.kitti_predict import predict_kitti_object
+
+        return predict_kitti_object(detector, args.kitti_object, args.out, fov=args.fov,
+                                    pictures=not args.no_pictures,
+                                    progress=not args.no_progress)
     pose = None if args.lidar_to_vehicle is None else pose_matrix(*args.lidar_to_vehicle)
     frame_ids, calib, prefix = None, None, ""
     with tempfile.TemporaryDirectory(dir=args.out.parent if args.out.parent.is_dir() else None,
@@ -140,6 +167,11 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, OSError) as err:  # input errors name the file: no traceback
         print(f"gadet-predict: error: {err}", file=sys.stderr)
         return 2
+    if args.kitti_object is not None:
+        print(f"gadet-predict: wrote {result.out}/label_2, boxes_lidar"
+              f"{'' if args.no_pictures else ', bev'} ({len(result.frame_ids)} frames, "
+              f"{result.n_detections} detections)", file=sys.stderr)
+        return 0
     print(f"gadet-predict: wrote {result.path} ({result.n_clouds} clouds of {result.lidar.topic}"
           f", {result.n_messages} input messages)", file=sys.stderr)
     return 0

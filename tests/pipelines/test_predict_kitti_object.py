@@ -1,0 +1,93 @@
+"""Tests of ``gadet-predict --kitti-object`` (pipelines/predict.py, gadet.models.kitti_predict).
+
+The tiny detector and its reference detections come from tests/pipelines/test_predict_mcap.py's
+``drive`` fixture (``gadet-train predict`` on shards of the same scans). Here the scans become a
+KITTI object folder with an identity-like calibration: the camera at the lidar, looking along +x,
+a 200 px focal length in a 1242 x 375 image (144 degrees wide). With ``--fov full`` the boxes must
+be the reference's, and with the default camera view exactly those whose centre is in the image.
+"""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from tests.pipelines.test_predict_mcap import drive  # noqa: F401 - the shared fixture
+
+from gadet.datasets.kitti.calib import write_calib
+from gadet.datasets.kitti.labels import read_label
+from gadet.datasets.kitti.object import write_velodyne
+from gadet.models.cli import default_calib
+from pipelines.predict import main
+
+FOCAL_PX = 200.0
+
+
+def _wide_calib():
+    calib = default_calib((1242, 375))
+    p = calib.P2.copy()
+    p[0, 0] = p[1, 1] = FOCAL_PX
+    return replace(calib, P0=p, P1=p.copy(), P2=p.copy(), P3=p.copy())
+
+
+@pytest.fixture(scope="module")
+def kitti_folder(drive, tmp_path_factory):  # noqa: F811
+    _, _, points, _ = drive
+    root = tmp_path_factory.mktemp("kitti_object") / "training"
+    for sub in ("velodyne", "calib", "label_2"):
+        (root / sub).mkdir(parents=True)
+    for i, p in enumerate(points):
+        write_velodyne(root / "velodyne" / f"{i:06d}.bin", p)
+        write_calib(root / "calib" / f"{i:06d}.txt", _wide_calib())
+        (root / "label_2" / f"{i:06d}.txt").write_text("")
+    return root
+
+
+def test_full_view_gives_the_reference_boxes(drive, kitti_folder, tmp_path):  # noqa: F811
+    _, ckpt, _, tables = drive
+    out = tmp_path / "pred"
+    assert main(["--kitti-object", str(kitti_folder.parent), "--out", str(out),
+                 "--ckpt_path", str(ckpt), "--fov", "full", "--no-progress"]) == 0
+    for i, ref in enumerate(tables):
+        got = np.load(out / "boxes_lidar" / f"{i:06d}.npy")
+        np.testing.assert_array_equal(got, ref)
+        assert len(read_label(out / "label_2" / f"{i:06d}.txt")) == len(ref)
+        assert (out / "bev" / f"{i:06d}.png").stat().st_size > 1000
+
+
+def test_camera_view_keeps_the_boxes_in_the_image(drive, kitti_folder, tmp_path):  # noqa: F811
+    _, ckpt, _, tables = drive
+    out = tmp_path / "pred"
+    assert main(["--kitti-object", str(kitti_folder), "--out", str(out),
+                 "--ckpt_path", str(ckpt), "--no-pictures", "--no-progress"]) == 0
+    kept_total = 0
+    for i, ref in enumerate(tables):
+        # the camera looks along +x: a centre is in the image where |y| / x < 621 / f and
+        # |z| / x < 187.5 / f
+        x = ref[:, 0]
+        inside = ((x > 0) & (np.abs(ref[:, 1]) * FOCAL_PX < 621 * x)
+                  & (np.abs(ref[:, 2]) * FOCAL_PX < 187.5 * x))
+        got = np.load(out / "boxes_lidar" / f"{i:06d}.npy")
+        np.testing.assert_array_equal(got, ref[inside])
+        labels = read_label(out / "label_2" / f"{i:06d}.txt")
+        assert [o.score for o in labels] == pytest.approx(ref[inside, 7].tolist(), abs=1e-4)
+        kept_total += int(inside.sum())
+    assert 0 < kept_total < sum(len(t) for t in tables)  # the filter did something
+    assert not (out / "bev").exists()
+
+
+def test_missing_shipped_weights_name_the_path(kitti_folder, tmp_path, capsys, monkeypatch):
+    import gadet.models.pretrained as pretrained
+
+    monkeypatch.setattr(pretrained, "PRETRAINED_CAR", tmp_path / "nowhere" / "car.ckpt")
+    assert main(["--kitti-object", str(kitti_folder), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert f"{tmp_path / 'nowhere' / 'car.ckpt'}: the pretrained weights are not" in err
+    assert "--ckpt_path" in err
+
+
+def test_not_a_kitti_folder_is_exit_2_naming_it(drive, tmp_path, capsys):  # noqa: F811
+    _, ckpt, _, _ = drive
+    assert main(["--kitti-object", str(tmp_path), "--out", str(tmp_path / "o"),
+                 "--ckpt_path", str(ckpt)]) == 2
+    err = capsys.readouterr().err
+    assert str(tmp_path / "training") in err and "velodyne/" in err
