@@ -223,10 +223,15 @@ def _prepare_row(h_row, out, n):
 
 @kernel
 def _decode_row(acc, own, q, offset, height_out, n):
-    """One row of heights from the filtered codes; NaN where the cell's own entry is empty."""
+    """One row of heights from the filtered codes; NaN where the cell's own entry is empty.
+
+    Every cell is decoded and the NaN selected after: a select vectorises, a branch on the
+    (scattered) empty cells would not.
+    """
     nan = np.float32(np.nan)
     for j in range(n):
-        height_out[j] = nan if own[j] == _EMPTY_BIN else np.float32(acc[j]) * q + offset
+        h = np.float32(acc[j]) * q + offset
+        height_out[j] = nan if own[j] == _EMPTY_BIN else h
 
 
 @kernel
@@ -235,7 +240,8 @@ def _decode_row_lowered(acc, own, q, offset, height_out, n, lowering):
     nan = np.float32(np.nan)
     ground_row, limit_row = lowering.ground_row, lowering.limit_row
     for j in range(n):
-        h = nan if own[j] == _EMPTY_BIN else np.float32(acc[j]) * q + offset
+        h = np.float32(acc[j]) * q + offset
+        h = nan if own[j] == _EMPTY_BIN else h
         height_out[j] = ground_row[j] if h > limit_row[j] else h
 
 
