@@ -8,6 +8,7 @@ import pytest
 from gadet.geometry.coarse_ground import (
     COARSE_BLOCK_CELLS,
     DEFAULT_COARSE_WINDOW_M,
+    close_pits,
     coarse_setting,
     coarse_window_blocks,
 )
@@ -96,7 +97,7 @@ def test_bad_settings_are_refused(kw, message):
 def _parity(p: np.ndarray, grid=None) -> None:
     pytest.importorskip("numba")
     coarse = coarse_setting(0.3, DEFAULT_COARSE_WINDOW_M, 0.1)
-    for pits in (False, True):
+    for pits in (True, False):
         a = _estimate(p, grid, 1.7, tolerance_m=0.25, fill_pits=pits, coarse=coarse,
                       compiled=False)
         b = _estimate(p, grid, 1.7, tolerance_m=0.25, fill_pits=pits, coarse=coarse,
@@ -112,6 +113,48 @@ def test_compiled_coarse_ground_is_the_numpy_definition():
     _parity(p, GRID)
     # an odd grid: blocks at the edge are partial
     _parity(p, BevGrid(x_min_m=0.0, x_max_m=19.9, y_min_m=-10.0, y_max_m=9.7))
+
+
+@pytest.mark.parametrize("n_points", [1, 40, 3000])
+def test_compiled_coarse_ground_on_grids_of_a_few_cells(n_points):
+    # the compiled pit closing streams over the rows and takes the blocks' lowest tops as it
+    # goes: grids of one or two rows or columns, shorter than a block, and sparse frames
+    rng = np.random.default_rng(n_points)
+    for x_max, y_max in ((0.1, 3.0), (0.2, 0.1), (0.3, 0.2), (2.1, 0.5), (1.3, 4.7)):
+        grid = BevGrid(x_min_m=0.0, x_max_m=x_max, y_min_m=0.0, y_max_m=y_max)
+        lo = [-0.2, -0.2, -3.5, 0]
+        hi = [x_max + 0.2, y_max + 0.2, 3.5, 1]
+        _parity(rng.uniform(lo, hi, size=(n_points, 4)).astype(np.float32), grid)
+
+
+@pytest.mark.parametrize("shape", [(1, 1), (1, 7), (5, 1), (2, 3), (9, 14), (64, 37)])
+def test_compiled_closing_and_lowest_tops_are_the_numpy_steps(shape):
+    # the streaming closing of the padded flat map, and the blocks' lowest tops it takes on the
+    # way (or lowest_tops alone), against close_pits and step 1 of coarse_ground_codes
+    kc = pytest.importorskip("gadet.geometry._kernels.coarse_ground")
+    n_x, n_y = shape
+    r, block = 2, COARSE_BLOCK_CELLS
+    rng = np.random.default_rng(n_x * 100 + n_y)
+    h = rng.integers(0, 3000, size=shape).astype(np.int16)
+    h[rng.random(shape) < 0.4] = np.iinfo(np.int16).min  # empty cells
+    want = h.copy()
+    close_pits(want, *(np.empty_like(h) for _ in range(3)))
+    b_x, b_y = -(-n_x // block), -(-n_y // block)
+    shifted = np.full((b_x * block, b_y * block), np.iinfo(np.int16).max, np.int16)
+    with np.errstate(over="ignore"):  # empty wraps to INT16_MAX, as the surface shifts codes
+        shifted[:n_x, :n_y] = want - np.int16(1)
+    want_blocks = shifted.reshape(b_x, block, b_y, block).min(axis=(1, 3)).reshape(-1)
+
+    padded = np.full((n_x + 2 * r) * (n_y + 2 * r) + 1, np.iinfo(np.int16).min, np.int16)
+    view = padded[:-1].reshape(n_x + 2 * r, n_y + 2 * r)[r : r + n_x, r : r + n_y]
+    view[...] = h
+    blocks = np.full(b_x * b_y, 12345, np.int16)  # a block left unwritten keeps 12345
+    kc.close_pits(padded, n_x, n_y, r, np.empty((8, n_y), np.int16), block, blocks)
+    np.testing.assert_array_equal(view, want)
+    np.testing.assert_array_equal(blocks, want_blocks)
+    blocks[:] = 12345
+    kc.lowest_tops(padded, n_x, n_y, r, block, np.empty(n_y, np.int16), blocks)
+    np.testing.assert_array_equal(blocks, want_blocks)
 
 
 def _kitti_frame(root, frame_id):

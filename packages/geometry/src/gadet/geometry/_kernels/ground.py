@@ -55,94 +55,6 @@ def _min_in_place(acc, b, n):
         acc[c] = y if y < x else x
 
 
-@kernel
-def _max3(a, b, c, out, n):
-    """``out[:n] = maximum(a, b, c)[:n]``."""
-    for j in range(n):
-        x = a[j]
-        y = b[j]
-        z = c[j]
-        m = x if x > y else y
-        out[j] = m if m > z else z
-
-
-@kernel
-def _min3(a, b, c, out, n):
-    """``out[:n] = minimum(a, b, c)[:n]``."""
-    for j in range(n):
-        x = a[j]
-        y = b[j]
-        z = c[j]
-        m = x if x < y else y
-        out[j] = m if m < z else z
-
-
-@kernel
-def _spread_3x3(src, d, out, n_x, n_y, use_max):
-    """``out`` = the 3 x 3 max (or min) of ``src`` (n_x, n_y); cells beyond the grid ignored.
-
-    At the grid's edges a row or column stands in for its missing neighbour, which leaves a max
-    or a min unchanged. ``d`` is scratch.
-    """
-    for i in range(n_x):
-        lo = src[i - 1] if i > 0 else src[i]
-        hi = src[i + 1] if i < n_x - 1 else src[i]
-        if use_max:
-            _max3(lo, src[i], hi, d[i], n_y)
-        else:
-            _min3(lo, src[i], hi, d[i], n_y)
-    for i in range(n_x):
-        row = d[i]
-        o = out[i]
-        if n_y == 1:
-            o[0] = row[0]
-            continue
-        if use_max:
-            _max3(row[: n_y - 2], row[1 : n_y - 1], row[2:n_y], o[1 : n_y - 1], n_y - 2)
-            o[0] = max(row[0], row[1])
-            o[n_y - 1] = max(row[n_y - 1], row[n_y - 2])
-        else:
-            _min3(row[: n_y - 2], row[1 : n_y - 1], row[2:n_y], o[1 : n_y - 1], n_y - 2)
-            o[0] = min(row[0], row[1])
-            o[n_y - 1] = min(row[n_y - 1], row[n_y - 2])
-
-
-@kernel
-def fill_pits(hmap, n_x, n_y, r, h_grid, d, e):
-    """Raise pits narrower than 3 cells: a 3 x 3 closing of the binned height map, in place.
-
-    The same operations as ``coarse_ground.close_pits`` (see there), on int16 codes.
-
-    Parameters
-    ----------
-    hmap : ndarray of shape ((n_x + 2 r) * (n_y + 2 r) + 1,), int16
-        The binned, padded height map (``INT16_MIN`` where empty); its grid cells are updated.
-    h_grid, d, e : ndarray of shape (n_x, n_y), int16
-        Scratch (contiguous).
-    """
-    y_p = n_y + 2 * r
-    for i in range(n_x):
-        row = hmap[(i + r) * y_p + r :]
-        hi = h_grid[i]
-        for j in range(n_y):
-            hi[j] = row[j]
-    _spread_3x3(h_grid, d, e, n_x, n_y, True)  # dilation: INT16_MIN (empty) is max's identity
-    for i in range(n_x):
-        ei = e[i]
-        for j in range(n_y):
-            v = ei[j]
-            ei[j] = _EMPTY if v == _EMPTY_BIN else v  # no point within one cell: min's identity
-    _spread_3x3(e, h_grid, d, n_x, n_y, False)  # erosion, into d
-    for i in range(n_x):
-        row = hmap[(i + r) * y_p + r :]
-        closed = d[i]
-        for j in range(n_y):
-            v = row[j]
-            c = closed[j]
-            row[j] = c if (v != _EMPTY_BIN and c > v) else v
-    return 0
-
-
 @intrinsic
 def _bits(typingctx, f):
     """The bit pattern of a float32 as uint32 (a register move)."""
@@ -256,13 +168,14 @@ def _emit_row(acc, own, q, offset, height_out, n, lowering):
 @kernel
 def _spread_blocks(lowering, bi, n):
     """One output row's ground and limit: block row ``bi``'s values over its cells."""
-    block, b_y = lowering.block, lowering.b_y
-    for bj in range(b_y):
-        g = lowering.ground[bi * b_y + bj]
-        lim = lowering.limit[bi * b_y + bj]
-        for j in range(bj * block, min(bj * block + block, n)):
-            lowering.ground_row[j] = g
-            lowering.limit_row[j] = lim
+    block = lowering.block
+    ground = lowering.ground[bi * lowering.b_y :]
+    limit = lowering.limit[bi * lowering.b_y :]
+    ground_row, limit_row = lowering.ground_row, lowering.limit_row
+    for u in range(block):  # cell bj * block + u of each block bj: plain strided stores
+        for bj in range((n - u + block - 1) // block):
+            ground_row[bj * block + u] = ground[bj]
+            limit_row[bj * block + u] = limit[bj]
 
 
 @kernel
@@ -528,7 +441,8 @@ def estimate(p, grid, r, shifts, tolerance_m, pits, coarse=None):
     tolerance_m : float or None
         Label the points too.
     pits : bool
-        Fill the height map's pits first (:func:`fill_pits`).
+        Fill the height map's pits first
+        (:func:`gadet.geometry._kernels.coarse_ground.close_pits`).
     coarse : (block, window_blocks, max_rise_m), optional
         Lower the surface onto the coarse ground as it is decoded
         (:func:`gadet.geometry._kernels.coarse_ground.lowering_of`), before labelling.
@@ -552,14 +466,20 @@ def estimate(p, grid, r, shifts, tolerance_m, pits, coarse=None):
     cell_of = np.empty(len(p), dtype=np.int32)
     if bin_max(p, codes, r, work.hmap, cell_of):
         return None
-    if pits:
-        fill_pits(work.hmap, n_x, n_y, r, *work.pits)
-    height = np.empty((n_x, n_y), dtype=np.float32)
     lowering = _NO_LOWERING
-    if coarse is not None:
-        from gadet.geometry._kernels.coarse_ground import lowering_of
+    if pits or coarse is not None:
+        from gadet.geometry._kernels import coarse_ground as kc
 
-        lowering = lowering_of(work.hmap, n_x, n_y, r, coarse, z0, q)
+        block = 0 if coarse is None else coarse[0]
+        b_x, b_y = (-(-n_x // block), -(-n_y // block)) if block else (0, 0)
+        blocks = np.empty(b_x * b_y, dtype=np.int16)
+        if pits:  # the blocks' lowest tops come with the closing
+            kc.close_pits(work.hmap, n_x, n_y, r, work.close_rows, block, blocks)
+        elif block:
+            kc.lowest_tops(work.hmap, n_x, n_y, r, block, work.close_rows[0], blocks)
+        if block:
+            lowering = kc.lowering_of(blocks, b_x, b_y, n_y, coarse, z0, q)
+    height = np.empty((n_x, n_y), dtype=np.float32)
     filter_decode(work.hmap, n_x, n_y, r, q, offset, shifts, work.rows, height, lowering)
     if tolerance_m is None:
         return height, None
@@ -573,7 +493,7 @@ _NO_LOWERING = Lowering(0, 0, *(np.zeros(1, np.float32) for _ in range(4)))
 
 class _Scratch(NamedTuple):
     hmap: np.ndarray  # ((n_x + 2 r) * (n_y + 2 r) + 1,) int16: the padded map, a spare slot
-    pits: tuple  # three (n_x, n_y) int16: fill_pits' scratch
+    close_rows: np.ndarray  # (8, n_y) int16: the pit closing's rows
     rows: FilterScratch
 
 
@@ -590,6 +510,6 @@ def _scratch(n_x: int, n_y: int, r: int) -> _Scratch:
             np.empty((w, n_y), np.int16), np.empty(w, bool), np.empty(n_y + 2 * r, np.int16),
             np.empty(n_y + 2 * r, np.int16), np.empty(n_y, np.int16), np.empty(n_y, np.int16))
         hmap = np.empty((n_x + 2 * r) * (n_y + 2 * r) + 1, np.int16)
-        pits = tuple(np.empty((n_x, n_y), np.int16) for _ in range(3))
-        _SCRATCH.cache = cached = ((n_x, n_y, r), _Scratch(hmap, pits, rows))
+        close_rows = np.empty((8, n_y), np.int16)
+        _SCRATCH.cache = cached = ((n_x, n_y, r), _Scratch(hmap, close_rows, rows))
     return cached[1]
