@@ -7,6 +7,7 @@ Usage::
         --terrain hilly --seed 0 [--layout kitti-raw|kitti-object] [--workers 2] \
         [--azimuth-steps 2000] [--bev-png docs/synthetic_bev.png] \
         [--sensor vlp16|vlp32c|hdl64e|os1_128|livox_mid40 | --rig configs/rigs/two_vlp32c_roof.yaml]
+        [--style default|kitti [--randomise]]
 
 ``kitti-raw`` writes ``<out>/2030_01_01/2030_01_01_drive_<nnnn>_sync/`` drives in the raw
 devkit's layout (read them with ``gadet.datasets.kitti.raw.KittiRawDrive(out, "2030_01_01",
@@ -25,6 +26,14 @@ unless ``--azimuth-steps`` is given; ``--rig FILE.yaml`` takes several mounted s
 (``gadet.datasets.synthetic.rig``; examples in ``configs/rigs/``), merged into one frame in the
 vehicle frame. Both write each point's laser, time and sensor id to ``point_fields/<frame>.npy``
 beside the points, and the same ``--seed`` gives the same world whatever the sensors.
+
+``--style kitti`` makes the world look like KITTI to a detector
+(``gadet.datasets.synthetic.style``): cars, vans and trucks shaped like them with glass and dark
+paint, sizes drawn from KITTI's labels, crossing traffic at junctions, and (without ``--sensor``
+or ``--rig``) the HDL-64E's two laser blocks, a KITTI-like intensity and dropout, and the ego
+car's pitch and roll. ``--randomise`` adds per-drive domain randomisation (mount height and
+tilt, beams, intensity scale, noise, object density), seeded by ``--seed``. The default style is
+the first world, unchanged.
 """
 
 from __future__ import annotations
@@ -42,6 +51,7 @@ from gadet.datasets.synthetic.drive import DATE, TERRAIN_CHOICES
 from gadet.datasets.synthetic.plots import plot_bev
 from gadet.datasets.synthetic.rig import load_rig, single_sensor_rig
 from gadet.datasets.synthetic.sensors import SENSORS
+from gadet.datasets.synthetic.style import STYLES, make_style
 from gadet.datasets.synthetic.writers import LAYOUTS
 from pipelines._args import positive_int
 
@@ -62,6 +72,10 @@ def build_parser() -> argparse.ArgumentParser:
                          help="one catalogue sensor instead of KITTI's HDL-64E")
     sensors.add_argument("--rig", type=Path, default=None,
                          help="a rig file (YAML): several sensors and their poses on the car")
+    p.add_argument("--style", choices=STYLES, default="default",
+                   help="world style: default (the first world) or kitti")
+    p.add_argument("--randomise", action="store_true",
+                   help="per-drive domain randomisation of the style's rig and density")
     p.add_argument("--bev-png", type=Path, default=None,
                    help="save a BEV of the first frame, read back through the KITTI reader")
     return p
@@ -86,10 +100,12 @@ def main(argv: list[str] | None = None) -> int:
             rig = single_sensor_rig(args.sensor, azimuth_steps=args.azimuth_steps)
         else:
             rig = None
+        style = make_style(args.style, randomise=args.randomise)
         written = simulate_dataset(
             args.out, drives=args.drives, frames=args.frames, terrain=args.terrain,
             seed=args.seed, layout=args.layout, workers=args.workers,
             azimuth_steps=2000 if args.azimuth_steps is None else args.azimuth_steps, rig=rig,
+            style=style,
         )
     except ValueError as exc:
         print(f"simulate.py: error: {exc}", file=sys.stderr)

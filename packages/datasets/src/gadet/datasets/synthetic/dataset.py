@@ -16,6 +16,7 @@ from tqdm import tqdm
 
 from gadet.datasets.synthetic.drive import TERRAIN_CHOICES, check_counts, simulate_drive
 from gadet.datasets.synthetic.rig import Rig
+from gadet.datasets.synthetic.style import WorldStyle
 from gadet.datasets.synthetic.writers import LAYOUTS, check_output, write_drive, write_manifest
 
 FORMAT_VERSION = 1
@@ -27,9 +28,10 @@ def drive_seed(seed: int, drive_index: int) -> int:
 
 
 def _one_drive(args: tuple) -> Path:
-    out, layout, terrain, seed, drive_index, n_frames, azimuth_steps, overwrite, rig = args
+    out, layout, terrain, seed, drive_index, n_frames, azimuth_steps, overwrite, rig, style = args
     frames = simulate_drive(terrain=terrain, n_frames=n_frames, seed=drive_seed(seed, drive_index),
-                            azimuth_steps=azimuth_steps, drive_index=drive_index, rig=rig)
+                            azimuth_steps=azimuth_steps, drive_index=drive_index, rig=rig,
+                            style=style)
     return write_drive(frames, out, layout=layout, drive_index=drive_index,
                        overwrite=overwrite)[0]
 
@@ -46,6 +48,7 @@ def simulate_dataset(
     azimuth_steps: int = 2000,
     progress: bool = True,
     rig: Rig | None = None,
+    style: WorldStyle | None = None,
 ) -> list[Path]:
     """Simulate ``drives`` drives of ``frames`` frames each and write them under ``out``.
 
@@ -69,6 +72,9 @@ def simulate_dataset(
         The sensors (:mod:`gadet.datasets.synthetic.rig`); ``None``: KITTI's HDL-64E alone.
         A rig is recorded in ``synthetic.json`` (its sensors, poses and firing counts), and its
         frames' per-point fields are written beside the points (``point_fields/``).
+    style : WorldStyle, optional
+        The world style (:mod:`gadet.datasets.synthetic.style`); ``None``: the first world. A
+        style is recorded in ``synthetic.json``.
 
     Returns
     -------
@@ -98,10 +104,12 @@ def simulate_dataset(
     }
     if rig is not None:
         manifest["rig"] = rig.to_dict()
+    if style is not None:
+        manifest["style"] = style.to_dict()
     repeat = check_output(out, manifest)
     write_manifest(out, manifest)
     jobs = [(Path(out), layout, terrain, int(seed), d, int(frames), int(azimuth_steps), repeat,
-             rig) for d in range(1, drives + 1)]
+             rig, style) for d in range(1, drives + 1)]
     bar = tqdm(total=len(jobs), desc="drives", unit="drive", disable=not progress)
     results: dict[int, Path] = {}
     if workers == 1:

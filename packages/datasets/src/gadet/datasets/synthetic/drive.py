@@ -3,9 +3,10 @@
 The ego car drives along its lane at a constant speed; at every 10 Hz frame the HDL-64E of
 :mod:`gadet.datasets.synthetic.sensor` takes one turn from 1.73 m above the road under it. The
 lidar frame is kept level (roll = pitch = 0) with x along the ego heading, so labels need no
-pitch. Objects are tracked across the frames of a drive: each keeps its instance id, and it is
-labelled from the first to the last frame in which the sensor sees at least one of its points
-(KITTI tracklets are contiguous in the same way).
+pitch (a world style, :mod:`gadet.datasets.synthetic.style`, lets the lidar sway with the
+car and draws its own sensor). Objects are tracked across the frames of a drive: each keeps
+its instance id, and it is labelled from the first to the last frame in which the sensor sees
+at least one of its points (KITTI tracklets are contiguous in the same way).
 
 With a rig (:mod:`gadet.datasets.synthetic.rig`) the same world is drawn from the same seed
 and frame count, whatever the rig: the world's draws come first and the sensors draw only their
@@ -31,6 +32,7 @@ from gadet.datasets.synthetic.calibration import kitti_2011_09_26
 from gadet.datasets.synthetic.rig import Rig, instance_points, render
 from gadet.datasets.synthetic.scene import World, actor_poses, actor_primitives, make_world
 from gadet.datasets.synthetic.sensor import INSTANCE_SHIFT, Hdl64e, Primitives, cast, hdl64e
+from gadet.datasets.synthetic.style import DriveStyle, WorldStyle, draw_drive_style, tilt_matrix
 from gadet.datasets.synthetic.terrain import TERRAINS, make_terrain
 from gadet.geometry.boxes import corners_3d, wrap_angle
 
@@ -66,6 +68,7 @@ def simulate_drive(
     drive_index: int = 1,
     density: float = 1.0,
     rig: Rig | None = None,
+    style: WorldStyle | None = None,
 ) -> list[Frame]:
     """Simulate one drive of ``n_frames`` frames at 10 Hz.
 
@@ -87,6 +90,11 @@ def simulate_drive(
         The sensors; ``None`` is the KITTI HDL-64E alone with ``azimuth_steps`` firings (the
         default, whose frames carry no per-point fields). A rig's own firing counts hold and
         ``azimuth_steps`` is not used.
+    style : WorldStyle, optional
+        ``None``: the first world, bit for bit. A style (:mod:`gadet.datasets.synthetic.style`)
+        shapes the world and, without a rig, the sensor after KITTI; its per-drive draws come
+        from ``seed`` and are listed in ``extras["style_draw"]``. With a rig, the style's
+        objects and surfaces hold, and the rig's sensors stay as they are.
 
     Returns
     -------
@@ -95,7 +103,8 @@ def simulate_drive(
         instance in the upper 16 bits), ``calib`` the KITTI calibration, boxes in the lidar
         frame, ``meta.track_id`` the instance ids. ``extras`` holds ``T_world_lidar`` (4, 4),
         ``terrain`` (the kind drawn), ``ego_speed_mps`` and ``n_points`` (per box); with a
-        rig also ``rig`` (its name) and the :data:`POINT_FIELDS`.
+        rig also ``rig`` (its name) and the :data:`POINT_FIELDS`; with a style ``style`` (its
+        name) and ``style_draw``. A style's ego sway makes ``T_world_lidar`` pitch and roll.
     """
     if terrain not in TERRAIN_CHOICES:
         raise ValueError(f"terrain must be one of {TERRAIN_CHOICES}, got {terrain!r}")
@@ -105,18 +114,28 @@ def simulate_drive(
     rng = np.random.default_rng(seed)
     kind = str(rng.choice(TERRAINS)) if terrain == "mixed" else terrain
     sensor = hdl64e(azimuth_steps=azimuth_steps)
+    drive_style = None
+    if style is not None:
+        drive_style = draw_drive_style(style, seed=seed, azimuth_steps=azimuth_steps)
+        density = density * drive_style.density
+        if rig is None:
+            sensor = drive_style.sensor
     if rig is not None and rig.rate_hz != sensor.rate_hz:
         raise ValueError(f"rig {rig.name!r} runs at {rig.rate_hz} Hz; drives are at "
                          f"{sensor.rate_hz} Hz")
     duration = n_frames / sensor.rate_hz
     ground = make_terrain(kind, s_min_m=-450.0, s_max_m=14.0 * duration + 450.0, rng=rng)
-    world = make_world(ground, duration_s=duration, rng=rng, density=density)
+    world = make_world(ground, duration_s=duration, rng=rng, density=density, style=style)
     calib = kitti_calib()
     drive = f"{DATE}_drive_{drive_index:04d}_sync"
+    sway = drive_style if rig is None else None
     raw = [
-        _simulate_frame(sensor, world, i, rng=np.random.default_rng([seed, i]), rig=rig)
+        _simulate_frame(sensor, world, i, rng=np.random.default_rng([seed, i]), rig=rig,
+                        sway=sway)
         for i in range(n_frames)
     ]
+    styled = ({} if style is None else
+              {"style": style.name, "style_draw": drive_style.summary()})
     # label each actor from its first to its last frame with points
     counts = np.stack([r["n_points"] for r in raw])  # (F, A)
     seen = counts > 0
@@ -138,7 +157,7 @@ def simulate_drive(
                 point_labels=r["labels"],
                 extras={"T_world_lidar": r["T_world_lidar"], "terrain": kind,
                         "ego_speed_mps": world.ego_speed_mps, "n_points": counts[i, keep],
-                        **r.get("fields", {})},
+                        **r.get("fields", {}), **styled},
             )
         )
     return frames
@@ -158,7 +177,7 @@ def ego_pose(world: World, time_s: float, sensor: Hdl64e) -> np.ndarray:
 
 
 def _simulate_frame(sensor: Hdl64e, world: World, index: int, *, rng: np.random.Generator,
-                    rig: Rig | None = None):
+                    rig: Rig | None = None, sway: DriveStyle | None = None):
     t = index / sensor.rate_hz
     T = ego_pose(world, t, sensor)
     yaw = float(np.arctan2(T[1, 0], T[0, 0]))
@@ -191,8 +210,17 @@ def _simulate_frame(sensor: Hdl64e, world: World, index: int, *, rng: np.random.
     boxes[:, 1] = -s * rel[:, 0] + c * rel[:, 1]
     boxes[:, 2] = rel[:, 2]
     boxes[:, 6] = wrap_angle(boxes_world[:, 6] - yaw)
+    points = scan.points
+    if sway is not None:
+        # the level scan and boxes, seen from the pitched and rolled lidar (p_lidar = R^T p)
+        R = tilt_matrix(*sway.pitch_roll_rad(t))
+        points = np.concatenate([(points[:, :3].astype(np.float64) @ R).astype(np.float32),
+                                 points[:, 3:]], axis=1)
+        boxes[:, :3] = boxes[:, :3] @ R
+        T = T.copy()
+        T[:3, :3] = T[:3, :3] @ R
     return {
-        "points": scan.points, "labels": scan.labels, "boxes_lidar": boxes,
+        "points": points, "labels": scan.labels, "boxes_lidar": boxes,
         "n_points": n_points, "visible": visible, "unoccluded": unoccluded, "T_world_lidar": T,
         "fields": fields,
     }

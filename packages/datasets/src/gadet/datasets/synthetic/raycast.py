@@ -89,7 +89,9 @@ def cast_rays(
     labels, refl, cos_inc = shade(terrain, primitives, origin, p_world, t, from_prim,
                                   p_prim[ray[from_prim]])
     rays_visible = visible_rays(labels, from_prim, inst_ids)
-    points, keep = noisy_returns(sensor, dirs_sensor[ray], t, refl, cos_inc, rng)
+    points, keep = noisy_returns(sensor, dirs_sensor[ray], t, refl, cos_inc, rng,
+                                 return_p=primitives.hit_return_probability(
+                                     from_prim, p_prim[ray[from_prim]]))
     return Scan(
         points=points, labels=labels[keep], instance_ids=inst_ids, rays_unoccluded=unoccluded,
         rays_visible=rays_visible, ring=np.asarray(rings, np.uint16)[ray[keep]],

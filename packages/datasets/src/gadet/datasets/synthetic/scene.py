@@ -17,6 +17,10 @@ steepest grades the downhill wheels float a little above the road (``max_height_
 Clutter: buildings and walls (SemanticKITTI building 50), fences (51), poles (80) with traffic
 signs (81), trees (trunk 71 and crown 70) and bushes (70). Clutter is sunk into the ground so that
 it never floats.
+
+A world style (:mod:`gadet.datasets.synthetic.style`) swaps the vehicles for the detailed ones of
+:mod:`gadet.datasets.synthetic.kitti_shapes`, draws every size from KITTI's labels, and adds
+junctions with crossing traffic (:mod:`gadet.datasets.synthetic.traffic`).
 """
 
 from __future__ import annotations
@@ -25,6 +29,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from gadet.datasets.synthetic.kitti_shapes import kitti_vehicle
+from gadet.datasets.synthetic.kitti_sizes import kitti_size_table
 from gadet.datasets.synthetic.sensor import (
     BOX,
     CYLINDER_Y,
@@ -33,11 +39,19 @@ from gadet.datasets.synthetic.sensor import (
     INSTANCE_SHIFT,
     Primitives,
 )
+from gadet.datasets.synthetic.shape import Shape, make_shape
+from gadet.datasets.synthetic.style import WorldStyle
 from gadet.datasets.synthetic.terrain import (
     BIKE_LANE_WIDTH_M,
     LANE_WIDTH_M,
     ROAD_EDGE_M,
     Terrain,
+)
+from gadet.datasets.synthetic.traffic import (
+    JUNCTION_CLEAR_M,
+    add_crossing_traffic,
+    junction_stations,
+    near_junction,
 )
 
 CLASSES = ("Car", "Van", "Truck", "Pedestrian", "Cyclist")
@@ -51,37 +65,8 @@ BOX_MARGIN_M = 0.05
 EGO_LANE_D_M = -LANE_WIDTH_M / 2
 
 
-@dataclass(frozen=True)
-class Shape:
-    """Primitives in an object's own frame: x along the heading, y left, z up from the bottom.
-
-    Parameters
-    ----------
-    kind : ndarray of shape (Q,), int8
-    center : ndarray of shape (Q, 3)
-    half : ndarray of shape (Q, 3)
-    reflectivity : ndarray of shape (Q,)
-    semantic : ndarray of shape (Q,), uint32
-    """
-
-    kind: np.ndarray
-    center: np.ndarray
-    half: np.ndarray
-    reflectivity: np.ndarray
-    semantic: np.ndarray
-
-    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        """Tight axis-aligned bounds ``(lo (3,), hi (3,))`` of the union, in the object frame."""
-        return (self.center - self.half).min(0), (self.center + self.half).max(0)
-
-
 def _shape(parts: list[tuple[int, tuple, tuple, float, int]]) -> Shape:
-    kind, center, half, refl, sem = zip(*parts, strict=True)
-    return Shape(
-        kind=np.asarray(kind, np.int8), center=np.asarray(center, np.float64),
-        half=np.asarray(half, np.float64), reflectivity=np.asarray(refl, np.float64),
-        semantic=np.asarray(sem, np.uint32),
-    )
+    return make_shape(parts)
 
 
 def car_shape(l: float, w: float, h: float, *, paint: float, van: bool = False) -> Shape:
@@ -180,6 +165,9 @@ class Actor:
         Signed speed along ``+s``.
     facing : float
         ``+1`` heading along ``+s``, ``-1`` against it.
+    crossing : bool
+        The actor crosses the road instead: it moves along ``+d`` at ``speed_mps`` (signed),
+        heading to the left of the road (``facing`` ``+1``) or to its right (``-1``).
     """
 
     track_id: int
@@ -189,6 +177,7 @@ class Actor:
     d_m: float
     speed_mps: float
     facing: float
+    crossing: bool = False
 
 
 @dataclass(frozen=True)
@@ -217,11 +206,14 @@ def actor_poses(world: World, time_s: float) -> tuple[np.ndarray, np.ndarray]:
     n = len(world.actors)
     if n == 0:
         return np.zeros((0, 7)), np.zeros((0, 4))
-    s = np.array([a.s0_m + a.speed_mps * time_s for a in world.actors])
-    d = np.array([a.d_m for a in world.actors])
+    s = np.array([a.s0_m if a.crossing else a.s0_m + a.speed_mps * time_s
+                  for a in world.actors])
+    d = np.array([a.d_m + a.speed_mps * time_s if a.crossing else a.d_m for a in world.actors])
     facing = np.array([a.facing for a in world.actors])
+    crossing = np.array([a.crossing for a in world.actors])
     x, y = terrain.world_xy(s, d)
-    yaw = terrain.heading_at(s) + np.where(facing > 0, 0.0, np.pi)
+    yaw = terrain.heading_at(s) + np.where(
+        crossing, facing * np.pi / 2, np.where(facing > 0, 0.0, np.pi))
     lo = np.stack([a.shape.bounds()[0] for a in world.actors])
     hi = np.stack([a.shape.bounds()[1] for a in world.actors])
     # ground under the footprint, sampled densely enough that curbs and ramps are caught
@@ -262,6 +254,7 @@ def actor_primitives(world: World, frames: np.ndarray) -> Primitives:
                 kind=sh.kind, center=centre, half=sh.half, yaw=np.full(len(sh.kind), yaw),
                 reflectivity=sh.reflectivity,
                 label=sh.semantic | np.uint32(actor.track_id << INSTANCE_SHIFT),
+                return_probability=sh.return_probability,
             )
         )
     return Primitives.concatenate(parts)
@@ -283,7 +276,11 @@ def _draw_size(name: str, rng: np.random.Generator) -> tuple[float, float, float
             float(np.clip(rng.normal(3.2, 0.25), 2.7, 3.7)))
 
 
-def _vehicle(name: str, rng: np.random.Generator) -> Shape:
+def _vehicle(name: str, rng: np.random.Generator, style=None, *,
+             max_length_m: float = np.inf) -> Shape:
+    if style is not None:
+        return kitti_vehicle(name, kitti_size_table(), rng, semantic=SEMANTIC[name],
+                             margin_m=BOX_MARGIN_M, max_length_m=max_length_m)
     l, w, h = _draw_size(name, rng)
     paint = float(rng.uniform(0.25, 0.75))
     if name == "Truck":
@@ -312,7 +309,8 @@ def _fill_strip(
 # ------------------------------------------------------------------------------------ world
 
 def make_world(
-    terrain: Terrain, *, duration_s: float, rng: np.random.Generator, density: float = 1.0
+    terrain: Terrain, *, duration_s: float, rng: np.random.Generator, density: float = 1.0,
+    style: WorldStyle | None = None,
 ) -> World:
     """Populate a terrain with actors and clutter for a drive of ``duration_s`` seconds.
 
@@ -325,6 +323,10 @@ def make_world(
     rng : numpy.random.Generator
     density : float
         Scales how many actors are placed.
+    style : WorldStyle, optional
+        ``None``: the first world. A style (:mod:`gadet.datasets.synthetic.style`) shapes and
+        sizes the objects after KITTI and, with ``style.crossing``, adds junctions where
+        vehicles cross the road (parked cars and clutter keep the junctions clear).
 
     Returns
     -------
@@ -334,6 +336,8 @@ def make_world(
     travel = ego_speed * duration_s
     s_lo, s_hi = -135.0, travel + 135.0
     actors: list[Actor] = []
+    junctions = (junction_stations(s_lo, s_hi, rng) if style is not None and style.crossing
+                 else np.zeros(0))
 
     def add(name: str, shape: Shape, s0: float, d: float, speed: float, facing: float) -> None:
         lo, hi = shape.bounds()
@@ -352,13 +356,16 @@ def make_world(
         for c in _fill_strip(s_lo, s_hi + extra, rng, gap=(4.0, 25.0), occupancy=0.5 * density,
                              length=slot, keep_clear=clear):
             name = rng.choice(["Car", "Car", "Car", "Car", "Car", "Car", "Van", "Van", "Truck"])
-            add(str(name), _vehicle(str(name), rng), c, d, speed, facing)
+            add(str(name), _vehicle(str(name), rng, style, max_length_m=slot - 0.5), c, d,
+                speed, facing)
     # parking lanes
     for side in (-1.0, 1.0):
         for c in _fill_strip(s_lo, s_hi, rng, gap=(0.6, 5.0), occupancy=0.55 * density,
                              length=5.9):
             name = "Van" if rng.random() < 0.15 else "Car"
-            shape = _vehicle(name, rng)
+            shape = _vehicle(name, rng, style, max_length_m=6.4)
+            if near_junction(c, junctions, JUNCTION_CLEAR_M):
+                continue
             w = shape.bounds()[1][1] - shape.bounds()[0][1]
             d = side * (ROAD_EDGE_M - 0.25 - w / 2)
             add(name, shape, c, d, 0.0, -side if rng.random() < 0.85 else side)
@@ -368,8 +375,9 @@ def make_world(
         extra = speed * duration_s
         for c in _fill_strip(s_lo - extra, s_hi + extra, rng, gap=(4.0, 60.0),
                              occupancy=0.25 * density, length=2.0):
-            add("Cyclist", cyclist_shape(float(rng.normal(1.72, 0.06)),
-                                         cloth=float(rng.uniform(0.2, 0.6))),
+            h = (float(rng.normal(1.72, 0.06)) if style is None
+                 else kitti_size_table().draw("Cyclist", rng)[2] - BOX_MARGIN_M)
+            add("Cyclist", cyclist_shape(h, cloth=float(rng.uniform(0.2, 0.6))),
                 c, side * (LANE_WIDTH_M + BIKE_LANE_WIDTH_M / 2), -side * speed, -side)
     # sidewalk strips: pedestrians, one walking speed and direction per strip
     walk_end, _ = terrain.outer_edges()
@@ -384,22 +392,35 @@ def make_world(
             for c in _fill_strip(s_lo - extra, s_hi + extra, rng, gap=(1.0, 30.0),
                                  occupancy=0.3 * density, length=1.0):
                 facing = float(np.sign(speed)) if speed != 0 else float(rng.choice([-1.0, 1.0]))
-                shape = pedestrian_shape(float(np.clip(rng.normal(1.74, 0.09), 1.5, 1.95)),
+                h = (float(np.clip(rng.normal(1.74, 0.09), 1.5, 1.95)) if style is None
+                     else float(np.clip(kitti_size_table().draw("Pedestrian", rng)[2]
+                                        - BOX_MARGIN_M, 1.0, 2.1)))
+                shape = pedestrian_shape(h,
                                          stride=float(rng.uniform(0.05, 0.55) if speed else 0.15),
                                          cloth=float(rng.uniform(0.2, 0.6)))
                 add("Pedestrian", shape, c, side * ad, speed, facing)
-    if len(actors) >= 65536:
-        raise ValueError(f"too many actors for 16-bit instance ids: {len(actors)}")
-    static = _clutter(terrain, s_lo - 30, s_hi + 30, rng)
-    return World(terrain=terrain, static=static, actors=tuple(actors), ego_speed_mps=ego_speed)
+    world = World(terrain=terrain, static=Primitives.empty(), actors=tuple(actors),
+                  ego_speed_mps=ego_speed)
+    if len(junctions):
+        world = add_crossing_traffic(world, junctions, duration_s=duration_s, rng=rng,
+                                     make_vehicle=lambda name: _vehicle(name, rng, style,
+                                                                        max_length_m=7.0))
+    if len(world.actors) >= 65536:
+        raise ValueError(f"too many actors for 16-bit instance ids: {len(world.actors)}")
+    static = _clutter(terrain, s_lo - 30, s_hi + 30, rng, keep_clear=junctions)
+    return World(terrain=terrain, static=static, actors=world.actors, ego_speed_mps=ego_speed)
 
 
-def _clutter(terrain: Terrain, s_lo: float, s_hi: float, rng: np.random.Generator) -> Primitives:
-    """Poles, trees, bushes, fences, walls and buildings beside the road."""
+def _clutter(terrain: Terrain, s_lo: float, s_hi: float, rng: np.random.Generator, *,
+             keep_clear: np.ndarray | tuple = ()) -> Primitives:
+    """Poles, trees, bushes, fences, walls and buildings beside the road, none within
+    ``JUNCTION_CLEAR_M`` of a station in ``keep_clear``."""
     walk_end, verge_end = terrain.outer_edges()
     kind, centre, half, yaw, refl, label = [], [], [], [], [], []
 
     def put(k, s, d, z, h3, r, lab, yaw_off=0.0):
+        if len(keep_clear) and near_junction(s, keep_clear, JUNCTION_CLEAR_M + max(h3[:2])):
+            return
         x, y = terrain.world_xy(np.array(s), np.array(d))
         kind.append(k)
         centre.append((float(x), float(y), z))

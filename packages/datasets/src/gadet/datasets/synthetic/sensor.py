@@ -29,20 +29,39 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from gadet.datasets.synthetic.intersect import (
+    BOX,
+    CYLINDER_Y,
+    CYLINDER_Z,
+    ELLIPSOID,
+    WEDGE_BACK,
+    WEDGE_FRONT,
+    footprint_azimuths,
+    primitive_incidence,
+    unit_intervals,
+)
+from gadet.datasets.synthetic.response import SensorResponse, respond
 from gadet.datasets.synthetic.terrain import Terrain
 
-BOX, CYLINDER_Z, CYLINDER_Y, ELLIPSOID = 0, 1, 2, 3
 INSTANCE_SHIFT = 16
-
-# which unit-frame axes are bounded by slabs and which enter the quadratic, per primitive kind
-_SLAB_AXES = np.array([[1, 1, 1], [0, 0, 1], [0, 1, 0], [0, 0, 0]], np.float64)
-_QUAD_AXES = np.array([[0, 0, 0], [1, 1, 0], [1, 0, 1], [1, 1, 1]], np.float64)
 
 
 def hdl64e_elevations_rad() -> np.ndarray:
     """The 64 beam elevations of an HDL-64E, ascending, shape (64,), radians."""
     upper = np.linspace(2.0, -8.33, 32)
     lower = np.linspace(-8.83, -24.8, 32)
+    return np.sort(np.deg2rad(np.concatenate([upper, lower])))
+
+
+def kitti_block_elevations_rad() -> np.ndarray:
+    """The HDL-64E's two laser blocks at their nominal spacing, ascending, (64,), radians.
+
+    Upper block +2 to -8.33 deg in 1/3 deg steps, lower block -8.83 to -24.33 deg in 1/2 deg
+    steps: the per-laser median elevations of the real KITTI sweeps follow these steps, and
+    their lowest laser lies near -24 deg, not at the -24.8 deg of :func:`hdl64e_elevations_rad`.
+    """
+    upper = 2.0 - np.arange(32) / 3.0
+    lower = -8.83 - 0.5 * np.arange(32)
     return np.sort(np.deg2rad(np.concatenate([upper, lower])))
 
 
@@ -68,6 +87,10 @@ class RotatingLidar:
         Turns per second.
     name : str
         The catalogue name (:mod:`gadet.datasets.synthetic.sensors`).
+    response : SensorResponse, optional
+        How intensity, dropout and noise follow from the hits
+        (:mod:`gadet.datasets.synthetic.response`); ``None`` keeps the simulator's first model
+        (see :func:`noisy_returns`).
     """
 
     elevation_rad: np.ndarray
@@ -78,6 +101,7 @@ class RotatingLidar:
     dropout: float = 0.015
     rate_hz: float = 10.0
     name: str = "hdl64e"
+    response: SensorResponse | None = None
 
     @property
     def n_beams(self) -> int:
@@ -138,6 +162,9 @@ class Primitives:
         Lidar reflectivity in [0, 1].
     label : ndarray of shape (P,), uint32
         SemanticKITTI label: class in the lower 16 bits, instance in the upper 16 bits.
+    return_probability : ndarray of shape (P,), optional
+        Probability in [0, 1] that a hit on the primitive returns at all (glass: little);
+        ``None`` is 1 everywhere.
     """
 
     kind: np.ndarray
@@ -146,6 +173,7 @@ class Primitives:
     yaw: np.ndarray
     reflectivity: np.ndarray
     label: np.ndarray
+    return_probability: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.kind)
@@ -162,12 +190,28 @@ class Primitives:
         parts = [p for p in parts if len(p)]
         if not parts:
             return Primitives.empty()
+        ret = None
+        if any(p.return_probability is not None for p in parts):
+            ret = np.concatenate([np.ones(len(p)) if p.return_probability is None
+                                  else p.return_probability for p in parts])
         return Primitives(
             **{
                 f: np.concatenate([getattr(p, f) for p in parts])
                 for f in ("kind", "center", "half", "yaw", "reflectivity", "label")
-            }
+            },
+            return_probability=ret,
         )
+
+    def hit_return_probability(self, from_prim: np.ndarray, pidx: np.ndarray):
+        """Return probability of each hit (H,) (ground: 1), or ``None`` where all are 1.
+
+        ``from_prim`` (H,) marks the primitive hits, ``pidx`` the primitive of each of those.
+        """
+        if self.return_probability is None:
+            return None
+        out = np.ones(len(from_prim))
+        out[from_prim] = self.return_probability[pidx]
+        return out
 
 
 @dataclass(frozen=True)
@@ -262,7 +306,9 @@ def cast(
                                   p_prim[ray[from_prim]])
     rays_visible = visible_rays(labels, from_prim, inst_ids)
     del hit_pairs_inst, n_beams, n_cols, n_rays
-    points, keep = noisy_returns(sensor, d_lidar, t, refl, cos_inc, rng)
+    points, keep = noisy_returns(sensor, d_lidar, t, refl, cos_inc, rng,
+                                 return_p=primitives.hit_return_probability(
+                                     from_prim, p_prim[ray[from_prim]]))
     return Scan(
         points=points, labels=labels[keep], instance_ids=inst_ids,
         rays_unoccluded=unoccluded, rays_visible=rays_visible,
@@ -298,7 +344,7 @@ def shade(
     if from_prim.any():
         labels[from_prim] = primitives.label[pidx]
         refl[from_prim] = primitives.reflectivity[pidx]
-        cos_inc[from_prim] = _primitive_incidence(
+        cos_inc[from_prim] = primitive_incidence(
             primitives, pidx, p_world[from_prim], (p_world[from_prim] - origin_world)
             / t[from_prim, None],
         )
@@ -315,16 +361,24 @@ def visible_rays(labels: np.ndarray, from_prim: np.ndarray, inst_ids: np.ndarray
 
 def noisy_returns(
     sensor, d_sensor: np.ndarray, t: np.ndarray, refl: np.ndarray, cos_inc: np.ndarray,
-    rng: np.random.Generator,
+    rng: np.random.Generator, *, return_p: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Range noise, dropout and intensity of the hits.
 
     ``sensor`` needs ``max_range_m``, ``dropout`` and ``range_noise_m``; ``d_sensor`` (H, 3)
     are the hit rays' unit directions in the sensor frame. Returns the kept points (N, 4)
-    float32 ``[x, y, z, intensity]`` in the sensor frame and the keep mask (H,).
+    float32 ``[x, y, z, intensity]`` in the sensor frame and the keep mask (H,). A sensor
+    with a ``response`` (:class:`~gadet.datasets.synthetic.response.SensorResponse`) uses it
+    (:func:`~gadet.datasets.synthetic.response.respond`), with ``return_p`` (H,) the hits'
+    return probabilities; otherwise the first model below holds, times ``return_p``.
     """
+    response = getattr(sensor, "response", None)
+    if response is not None:
+        return respond(response, sensor, d_sensor, t, refl, cos_inc, rng, return_p=return_p)
     r_frac = t / sensor.max_range_m
     keep_p = 1.0 - (sensor.dropout + 0.08 * r_frac**2 + 0.25 * (refl < 0.08))
+    if return_p is not None:
+        keep_p = keep_p * return_p
     keep = rng.random(len(t)) < keep_p
     t_noisy = t + rng.normal(0.0, sensor.range_noise_m, len(t))
     intensity = refl * (0.45 + 0.55 * cos_inc) * (1.0 - 0.25 * r_frac)
@@ -493,86 +547,10 @@ def _cast_primitives(
     return t_best, winner, instance_ids, unoccluded.astype(np.int64), pair_inst
 
 
-def unit_intervals(o: np.ndarray, d: np.ndarray, kind: np.ndarray):
-    """Entry and exit ``t`` of rays ``o + t d`` through unit cubes, cylinders and spheres."""
-    slab = _SLAB_AXES[kind]
-    quad = _QUAD_AXES[kind]
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        d_safe = np.where(np.abs(d) < 1e-12, 1e-12, d)
-        t1 = (-1.0 - o) / d_safe
-        t2 = (1.0 - o) / d_safe
-        lo = np.where(slab > 0, np.minimum(t1, t2), -np.inf).max(1)
-        hi = np.where(slab > 0, np.maximum(t1, t2), np.inf).min(1)
-        a = (quad * d * d).sum(1)
-        b = 2.0 * (quad * o * d).sum(1)
-        cc = (quad * o * o).sum(1) - 1.0
-        has_quad = quad.any(1)
-        disc = b * b - 4.0 * a * cc
-        root = np.sqrt(np.maximum(disc, 0.0))
-        a_safe = np.where(a > 1e-12, a, 1.0)
-        q_lo = np.where(disc >= 0, (-b - root) / (2 * a_safe), np.inf)
-        q_hi = np.where(disc >= 0, (-b + root) / (2 * a_safe), -np.inf)
-        parallel = has_quad & (a <= 1e-12)
-        q_lo = np.where(parallel, np.where(cc <= 0, -np.inf, np.inf), q_lo)
-        q_hi = np.where(parallel, np.where(cc <= 0, np.inf, -np.inf), q_hi)
-        lo = np.where(has_quad, np.maximum(lo, q_lo), lo)
-        hi = np.where(has_quad, np.minimum(hi, q_hi), hi)
-    return lo, hi
-
-
-def _primitive_incidence(
-    prims: Primitives, pidx: np.ndarray, p_world: np.ndarray, d_world: np.ndarray
-) -> np.ndarray:
-    """|cos| of the angle between each ray and the surface normal at its hit."""
-    c, s = np.cos(prims.yaw[pidx]), np.sin(prims.yaw[pidx])
-    rel = p_world - prims.center[pidx]
-    q = np.stack([c * rel[:, 0] + s * rel[:, 1], -s * rel[:, 0] + c * rel[:, 1], rel[:, 2]], 1)
-    half = prims.half[pidx]
-    q = q / half
-    kind = prims.kind[pidx]
-    slab = _SLAB_AXES[kind]
-    quad = _QUAD_AXES[kind]
-    # a slab face binds where its coordinate reaches +-1; otherwise the curved surface does
-    on_face = slab * (np.abs(q) >= 1.0 - 1e-4)
-    face_axis = np.argmax(np.where(slab > 0, np.abs(q), -1.0), axis=1)
-    face_n = np.zeros_like(q)
-    face_n[np.arange(len(q)), face_axis] = np.sign(q[np.arange(len(q)), face_axis])
-    use_face = (kind == BOX) | on_face.any(1)
-    n_unit = np.where(use_face[:, None], face_n, quad * q)
-    n_local = n_unit / half
-    n_world = np.stack([c * n_local[:, 0] - s * n_local[:, 1],
-                        s * n_local[:, 0] + c * n_local[:, 1], n_local[:, 2]], 1)
-    norm = np.linalg.norm(n_world, axis=1)
-    norm = np.where(norm > 0, norm, 1.0)
-    return np.clip(np.abs(np.einsum("ij,ij->i", n_world, d_world)) / norm, 0.0, 1.0)
-
-
-def footprint_azimuths(
-    centre: np.ndarray, yaw: np.ndarray, half: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """The azimuth of each footprint's centre and of its four corners relative to it.
-
-    Parameters
-    ----------
-    centre : ndarray of shape (K, >=2)
-        Footprint centres in the sensor's frame, metres.
-    yaw : ndarray of shape (K,)
-        Headings, radians.
-    half : ndarray of shape (K, >=2)
-        Half length and half width, metres.
-
-    Returns
-    -------
-    az_c : ndarray of shape (K,)
-        ``atan2(y, x)`` of each centre, radians.
-    rel_az : ndarray of shape (K, 4)
-        Each corner's azimuth minus ``az_c``, wrapped to [-pi, pi]: the sector the footprint
-        spans is ``az_c + rel_az.min(1)`` to ``az_c + rel_az.max(1)``.
-    """
-    az_c = np.arctan2(centre[:, 1], centre[:, 0])
-    cy_, sy_ = np.cos(yaw), np.sin(yaw)
-    sx = np.array([1, 1, -1, -1])[None, :] * half[:, :1]
-    sy = np.array([1, -1, 1, -1])[None, :] * half[:, 1:2]
-    corner_x = centre[:, :1] + cy_[:, None] * sx - sy_[:, None] * sy
-    corner_y = centre[:, 1:2] + sy_[:, None] * sx + cy_[:, None] * sy
-    return az_c, np.angle(np.exp(1j * (np.arctan2(corner_y, corner_x) - az_c[:, None])))
+__all__ = [
+    "BOX", "CYLINDER_Y", "CYLINDER_Z", "ELLIPSOID", "INSTANCE_SHIFT", "WEDGE_BACK", "WEDGE_FRONT",
+    "Hdl64e", "Primitives", "RotatingLidar", "Scan", "SensorResponse", "cast",
+    "footprint_azimuths", "hdl64e", "hdl64e_elevations_rad", "kitti_block_elevations_rad",
+    "noisy_returns", "primitive_incidence", "range_samples", "refine_terrain_hit", "shade",
+    "unit_intervals", "visible_rays",
+]
