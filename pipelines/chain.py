@@ -86,9 +86,11 @@ def python(script: str, *args) -> list[str]:
 
 
 def simulate_cmd(out: Path, *, drives: int, frames: int, seed: int, terrain: str = "hilly",
-                 workers: int = 2) -> list[str]:
+                 workers: int = 2, style: str = "default", randomise: bool = False) -> list[str]:
+    styled = ([] if style == "default" else ["--style", style]) + (
+        ["--randomise"] if randomise else [])
     return python("simulate.py", "--out", out, "--drives", drives, "--frames", frames,
-                  "--terrain", terrain, "--seed", seed, "--workers", workers)
+                  "--terrain", terrain, "--seed", seed, "--workers", workers, *styled)
 
 
 def build_cmd(source: str, root: Path, out: Path, *, mcap: bool = False, workers: int = 2,
@@ -117,6 +119,10 @@ def add_world_arguments(p, *, drives: int, frames: int, heldout_drives: int,
     p.add_argument("--heldout-frames", type=int, default=heldout_frames)
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--steps", type=int, default=None, help="training steps (default: config)")
+    p.add_argument("--style", choices=("default", "kitti"), default="default",
+                   help="the synthetic world's style (simulate.py --style)")
+    p.add_argument("--randomise", action="store_true",
+                   help="per-drive domain randomisation (simulate.py --randomise)")
 
 
 def synthetic_world(args, out: Path, times: StageTimes) -> tuple[Path, Path, Path]:
@@ -131,7 +137,9 @@ def synthetic_world(args, out: Path, times: StageTimes) -> tuple[Path, Path, Pat
     ):
         if not (world / name).is_dir():
             times.add("simulate", run(simulate_cmd(
-                world / name, drives=drives, frames=frames, seed=seed, workers=args.workers)))
+                world / name, drives=drives, frames=frames, seed=seed, workers=args.workers,
+                style=getattr(args, "style", "default"),
+                randomise=getattr(args, "randomise", False))))
         times.add("build shards", run(build_cmd(
             "synthetic", world / name, out / "shards" / name, mcap=name == "heldout",
             workers=args.workers)))
