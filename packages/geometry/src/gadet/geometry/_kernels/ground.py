@@ -5,10 +5,11 @@ loop and reproduces it bit for bit: the same float32 arithmetic in the same orde
 multiply-add: numba compiles without ``fastmath``), the same int16 codes, and an exact integer
 min filter. ``tests/geometry/test_jit.py`` compares both paths on real and random frames.
 
-The buffers follow the numpy path's layout: the height map is an int16 buffer padded by ``r``
-empty cells on each side, ``(n_x + 2 r, n_y + 2 r)``, flattened. The filter itself is laid out
-differently from the numpy path (one streaming pass over the rows, van Herk / Gil-Werman along x;
-see :func:`filter_decode`): a min is exact in any order, so only the decoding has to match.
+The height map is the numpy path's int16 codes without its padding, ``(n_x, n_y)`` flattened
+plus one spare slot that points outside the region go to, so that a point's cell index is its
+slot (:func:`bin_max`). The filter is laid out differently from the numpy path (one streaming
+pass over the rows, van Herk / Gil-Werman along x; see :func:`filter_decode`): a min is exact in
+any order, so only the decoding has to match.
 
 This module imports numba; ``gadet.geometry.ground`` imports it only when
 :func:`gadet.geometry._kernels.numba_enabled`. No kernel here allocates (the caller passes every
@@ -21,7 +22,6 @@ negative indices. Scalars come grouped in the records of :mod:`gadet.geometry._k
 
 from __future__ import annotations
 
-import math
 import threading
 from typing import NamedTuple
 
@@ -67,69 +67,111 @@ def _bits(typingctx, f):
     return types.uint32(types.float32), codegen
 
 
+_EXPONENT = np.uint32(0x7F800000)
+
+
+@kernel(inline=True)
+def _not_finite(x):
+    """1 for an inf or NaN float32, else 0 (all exponent bits set), branch-free."""
+    return np.uint32((_bits(x) & _EXPONENT) == _EXPONENT)
+
+
+@kernel(inline=True)
+def _chunk_cells(q, ncol, m, codes, cells, chunk_codes):
+    """The cell and height code of each of the ``m`` points in ``q`` (rows of ``ncol`` floats);
+    1 when a coordinate is not finite, else 0. Branch-free, so that the loop vectorises."""
+    x0, y0, inv_cell, z0, inv_q, n_x, n_y, n_codes = codes
+    bx = _bits(np.float32(n_x))
+    by = _bits(np.float32(n_y))
+    bz = _bits(np.float32(n_codes))
+    spare = np.int32(n_x * n_y)
+    row = np.int32(n_y)
+    bad = np.uint32(0)
+    for k in range(m):
+        x = q[k * ncol]
+        y = q[k * ncol + 1]
+        z = q[k * ncol + 2]
+        fx = (x - x0) * inv_cell
+        fy = (y - y0) * inv_cell
+        fz = (z - z0) * inv_q
+        # the numpy path's unsigned compare of the bits; non-short-circuit &
+        inside = (_bits(fx) < bx) & (_bits(fy) < by) & (_bits(fz) < bz)
+        bad |= _not_finite(x) | _not_finite(y) | _not_finite(z)
+        cell = np.int32(fx) * row + np.int32(fy)
+        cells[k] = cell if inside else spare
+        chunk_codes[k] = np.int16(fz) if inside else _EMPTY_BIN
+    return bad
+
+
 @kernel
-def bin_max(p, codes, r, hmap, cell_of):
-    """Bin points into the padded int16 height map, keeping each cell's max code.
+def _scatter_max(cells, chunk_codes, hmap, m):
+    """``hmap[cells[k]] = max(hmap[cells[k]], chunk_codes[k])`` for ``k < m``."""
+    for k in range(m):
+        # unsigned: numba's wrap-around of negative indices costs about 15 % of the loop
+        slot = np.uint64(cells[k])
+        code = chunk_codes[k]
+        # a branch-free max: successive points often share a cell, and a taken-or-not store
+        # would be mispredicted about half the time
+        h = hmap[slot]
+        hmap[slot] = code if code > h else h
+
+
+@kernel
+def bin_max(flat, ncol, codes, hmap, cell_of, chunk_codes):
+    """Bin points into the int16 height map, keeping each cell's max code.
+
+    The points go in chunks: the cells and codes of a chunk in one branch-free, vectorised loop
+    (with the usual 4 columns as a constant stride), then the scatter of its maxima.
 
     Parameters
     ----------
-    p : ndarray of shape (N, >=3), float32
+    flat : ndarray of shape (N * ncol,), float32
+        The points' rows (x, y, z, ...), C order.
+    ncol : int
+        Columns per point (>= 3).
     codes : CodeGrid
         The grid as the binning sees it.
-    r : int
-        The filter's half-width (the map's padding).
-    hmap : ndarray of shape ((n_x + 2 r) * (n_y + 2 r) + 1,), int16
-        Filled with ``INT16_MIN`` (empty) by the caller; updated in place.
+    hmap : ndarray of shape (n_x * n_y + 1,), int16
+        Filled with ``INT16_MIN`` (empty) by the caller; updated in place. The last slot is
+        the spare that points outside the region or z band go to.
     cell_of : ndarray of shape (N,), int32
-        Out: each point's unpadded cell ``i * n_y + j``, or -1 outside the region or z band.
+        Out: each point's cell ``i * n_y + j``, or ``n_x * n_y`` (the spare) outside.
+    chunk_codes : ndarray of shape (chunk,), int16
+        Scratch: one chunk's codes.
 
     Returns
     -------
     int
         1 when some coordinate is not finite (such points are outside), else 0.
     """
-    x0, y0, inv_cell, z0, inv_q, n_x, n_y, n_codes = codes
-    y_p = n_y + 2 * r
-    bx = _bits(np.float32(n_x))
-    by = _bits(np.float32(n_y))
-    bz = _bits(np.float32(n_codes))
-    bad = 0
-    for k in range(p.shape[0]):
-        x = p[k, 0]
-        y = p[k, 1]
-        z = p[k, 2]
-        fx = (x - x0) * inv_cell
-        fy = (y - y0) * inv_cell
-        fz = (z - z0) * inv_q
-        # the numpy path's unsigned compare of the bits; non-short-circuit &: one branch
-        if not ((_bits(fx) < bx) & (_bits(fy) < by) & (_bits(fz) < bz)):
-            cell_of[k] = -1
-            if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
-                bad = 1
-            continue
-        i = np.int32(fx)
-        j = np.int32(fy)
-        code = np.int16(fz)
-        cell_of[k] = i * n_y + j
-        # unsigned: numba's wrap-around of negative indices costs about 15 % of the loop
-        slot = np.uint64((i + r) * y_p + (j + r))
-        # a branch-free max: successive points often share a cell, and a taken-or-not store
-        # would be mispredicted about half the time
-        h = hmap[slot]
-        hmap[slot] = code if code > h else h
+    n = flat.shape[0] // ncol
+    chunk = chunk_codes.shape[0]
+    bad = np.uint32(0)
+    for s in range(0, n, chunk):
+        m = min(chunk, n - s)
+        cells = cell_of[s:]
+        if ncol == 4:  # x, y, z, intensity: the constant stride lets the loop vectorise
+            bad |= _chunk_cells(flat[s * 4 :], 4, m, codes, cells, chunk_codes)
+        else:
+            bad |= _chunk_cells(flat[s * ncol :], ncol, m, codes, cells, chunk_codes)
+        _scatter_max(cells, chunk_codes, hmap, m)
     return bad
 
 
 @kernel
-def _prepare_row(h_row, out, n):
-    """``out[:n] = h_row[:n] - 1``, wrapping (empty ``INT16_MIN`` becomes ``INT16_MAX``); whether
-    any cell of the row holds a point."""
+def _prepare_row(h_row, out, n, r):
+    """``out[r : r + n] = h_row[:n] - 1``, wrapping (empty ``INT16_MIN`` becomes ``INT16_MAX``),
+    and ``r`` cells of ``INT16_MAX`` on each side; whether any cell of the row holds a point."""
     one = np.int16(1)
     seen = False
+    mid = out[r:]
     for c in range(n):
         v = h_row[c]
-        out[c] = v - one
+        mid[c] = v - one
         seen |= v != _EMPTY_BIN
+    for c in range(r):
+        out[c] = _EMPTY
+        out[r + n + c] = _EMPTY
     return seen
 
 
@@ -213,9 +255,10 @@ def filter_decode(hmap, n_x, n_y, r, q, offset, shifts, scratch, height_out, low
 
     Parameters
     ----------
-    hmap : ndarray of shape ((n_x + 2 r) * (n_y + 2 r) + 1,), int16
+    hmap : ndarray of shape (n_x * n_y + 1,), int16
         The binned height map, ``INT16_MIN`` where empty. Read only: a code ``c`` is filtered as
-        ``c - 1`` and empty as ``INT16_MAX`` (the identity of min), as in the numpy path.
+        ``c - 1`` and empty as ``INT16_MAX`` (the identity of min), as in the numpy path, and
+        the ``r`` cells past each edge as empty.
     q, offset : float32
         A filtered (shifted) code ``c`` decodes to ``c * q + offset``.
     shifts : ndarray of int64
@@ -240,7 +283,8 @@ def filter_decode(hmap, n_x, n_y, r, q, offset, shifts, scratch, height_out, low
         # the pass along y of padded row ii, into ring slot t = ii % w
         t = ii % w
         dst0 = ring[t] if n_sh == 0 else row_a
-        full = _prepare_row(hmap[ii * y_p :], dst0, y_p)
+        g = ii - r  # the grid row; the r rows past each edge are empty
+        full = 0 <= g < n_x and _prepare_row(hmap[g * n_y :], dst0, n_y, r)
         ring_full[t] = full
         if full:
             src = row_a
@@ -275,7 +319,7 @@ def filter_decode(hmap, n_x, n_y, r, q, offset, shifts, scratch, height_out, low
             continue
         if lowering.block > 0 and i % lowering.block == 0:
             _spread_blocks(lowering, i // lowering.block, n_y)
-        own = hmap[(i + r) * y_p + r :]
+        own = hmap[i * n_y :]
         if not _any_point(own, n_y):
             _fill_row(height_out[i], nan, n_y)
             continue
@@ -290,30 +334,35 @@ def filter_decode(hmap, n_x, n_y, r, q, offset, shifts, scratch, height_out, low
     return 0
 
 
+@kernel(inline=True)
+def _label_rows(q, ncol, cell_of, height, tolerance, labels):
+    for k in range(labels.shape[0]):
+        labels[k] = q[k * ncol + 2] <= height[np.uint64(cell_of[k])] + tolerance
+
+
 @kernel
-def label_points(p, cell_of, height, tolerance, labels):
+def label_points(flat, ncol, cell_of, height, tolerance, labels):
     """``labels[k] = z_k <= height(cell_k) + tolerance`` (False outside), as the numpy path.
 
     A point's cell holds a point, so its height is the decoded code, the same float32 as the
-    numpy path's ``surf * q + offset``.
+    numpy path's ``surf * q + offset``; the spare cell's height is NaN, so a point outside is
+    False without a branch.
 
     Parameters
     ----------
-    p : ndarray of shape (N, >=3), float32
+    flat, ncol : as :func:`bin_max`
     cell_of : ndarray of shape (N,), int32
         From :func:`bin_max`.
-    height : ndarray of shape (n_x * n_y,), float32
-        The surface (``height_out`` of :func:`filter_decode`, flattened).
+    height : ndarray of shape (n_x * n_y + 1,), float32
+        The surface (``height_out`` of :func:`filter_decode`, flattened) and a NaN.
     tolerance : float32
     labels : ndarray of shape (N,), bool
         Out.
     """
-    for k in range(p.shape[0]):
-        cell = cell_of[k]
-        if cell < 0:
-            labels[k] = False
-        else:
-            labels[k] = p[k, 2] <= height[np.uint64(cell)] + tolerance  # no wrap-around
+    if ncol == 4:  # a constant stride, as in bin_max
+        _label_rows(flat, 4, cell_of, height, tolerance, labels)
+    else:
+        _label_rows(flat, ncol, cell_of, height, tolerance, labels)
     return 0
 
 
@@ -463,8 +512,10 @@ def estimate(p, grid, r, shifts, tolerance_m, pits, coarse=None):
     offset = z0 + np.float32(1.5) * q
     work = _scratch(n_x, n_y, r)
     work.hmap.fill(_EMPTY_BIN)
+    flat = (p if p.flags.c_contiguous else np.ascontiguousarray(p)).reshape(-1)
+    ncol = p.shape[1]
     cell_of = np.empty(len(p), dtype=np.int32)
-    if bin_max(p, codes, r, work.hmap, cell_of):
+    if bin_max(flat, ncol, codes, work.hmap, cell_of, work.chunk_codes):
         return None
     lowering = _NO_LOWERING
     if pits or coarse is not None:
@@ -474,17 +525,19 @@ def estimate(p, grid, r, shifts, tolerance_m, pits, coarse=None):
         b_x, b_y = (-(-n_x // block), -(-n_y // block)) if block else (0, 0)
         blocks = np.empty(b_x * b_y, dtype=np.int16)
         if pits:  # the blocks' lowest tops come with the closing
-            kc.close_pits(work.hmap, n_x, n_y, r, work.close_rows, block, blocks)
+            kc.close_pits(work.hmap, n_x, n_y, 0, work.close_rows, block, blocks)
         elif block:
-            kc.lowest_tops(work.hmap, n_x, n_y, r, block, work.close_rows[0], blocks)
+            kc.lowest_tops(work.hmap, n_x, n_y, 0, block, work.close_rows[0], blocks)
         if block:
             lowering = kc.lowering_of(blocks, b_x, b_y, n_y, coarse, z0, q)
-    height = np.empty((n_x, n_y), dtype=np.float32)
+    cells = np.empty(n_x * n_y + 1, dtype=np.float32)
+    cells[-1] = np.nan  # the spare cell: points outside are not ground
+    height = cells[:-1].reshape(n_x, n_y)
     filter_decode(work.hmap, n_x, n_y, r, q, offset, shifts, work.rows, height, lowering)
     if tolerance_m is None:
         return height, None
     labels = np.empty(len(p), dtype=bool)
-    label_points(p, cell_of, height.reshape(-1), np.float32(tolerance_m), labels)
+    label_points(flat, ncol, cell_of, cells, np.float32(tolerance_m), labels)
     return height, labels
 
 
@@ -492,12 +545,14 @@ _NO_LOWERING = Lowering(0, 0, *(np.zeros(1, np.float32) for _ in range(4)))
 
 
 class _Scratch(NamedTuple):
-    hmap: np.ndarray  # ((n_x + 2 r) * (n_y + 2 r) + 1,) int16: the padded map, a spare slot
+    hmap: np.ndarray  # (n_x * n_y + 1,) int16: the height map, a spare slot
+    chunk_codes: np.ndarray  # (_CHUNK,) int16: bin_max's codes of one chunk
     close_rows: np.ndarray  # (8, n_y) int16: the pit closing's rows
     rows: FilterScratch
 
 
 _SCRATCH = threading.local()
+_CHUNK = 512  # points per chunk of bin_max: its codes stay in L1
 
 
 def _scratch(n_x: int, n_y: int, r: int) -> _Scratch:
@@ -509,7 +564,8 @@ def _scratch(n_x: int, n_y: int, r: int) -> _Scratch:
         rows = FilterScratch(
             np.empty((w, n_y), np.int16), np.empty(w, bool), np.empty(n_y + 2 * r, np.int16),
             np.empty(n_y + 2 * r, np.int16), np.empty(n_y, np.int16), np.empty(n_y, np.int16))
-        hmap = np.empty((n_x + 2 * r) * (n_y + 2 * r) + 1, np.int16)
+        hmap = np.empty(n_x * n_y + 1, np.int16)
         close_rows = np.empty((8, n_y), np.int16)
-        _SCRATCH.cache = cached = ((n_x, n_y, r), _Scratch(hmap, close_rows, rows))
+        _SCRATCH.cache = cached = ((n_x, n_y, r), _Scratch(
+            hmap, np.empty(_CHUNK, np.int16), close_rows, rows))
     return cached[1]
