@@ -72,8 +72,8 @@ _EXPONENT = np.uint32(0x7F800000)
 
 @kernel(inline=True)
 def _not_finite(x):
-    """1 for an inf or NaN float32, else 0 (all exponent bits set), branch-free."""
-    return np.uint32((_bits(x) & _EXPONENT) == _EXPONENT)
+    """Whether a float32 is inf or NaN (all exponent bits set), branch-free."""
+    return (_bits(x) & _EXPONENT) == _EXPONENT
 
 
 @kernel(inline=True)
@@ -86,7 +86,7 @@ def _chunk_cells(q, ncol, m, codes, cells, chunk_codes):
     bz = _bits(np.float32(n_codes))
     spare = np.int32(n_x * n_y)
     row = np.int32(n_y)
-    bad = np.uint32(0)
+    bad = np.int32(0)  # an int32 max, not an |= (numba widens that to 64 bits: half the lanes)
     for k in range(m):
         x = q[k * ncol]
         y = q[k * ncol + 1]
@@ -96,7 +96,7 @@ def _chunk_cells(q, ncol, m, codes, cells, chunk_codes):
         fz = (z - z0) * inv_q
         # the numpy path's unsigned compare of the bits; non-short-circuit &
         inside = (_bits(fx) < bx) & (_bits(fy) < by) & (_bits(fz) < bz)
-        bad |= _not_finite(x) | _not_finite(y) | _not_finite(z)
+        bad = max(bad, np.int32(_not_finite(x) | _not_finite(y) | _not_finite(z)))
         cell = np.int32(fx) * row + np.int32(fy)
         cells[k] = cell if inside else spare
         chunk_codes[k] = np.int16(fz) if inside else _EMPTY_BIN
@@ -146,14 +146,14 @@ def bin_max(flat, ncol, codes, hmap, cell_of, chunk_codes):
     """
     n = flat.shape[0] // ncol
     chunk = chunk_codes.shape[0]
-    bad = np.uint32(0)
+    bad = np.int32(0)
     for s in range(0, n, chunk):
         m = min(chunk, n - s)
         cells = cell_of[s:]
         if ncol == 4:  # x, y, z, intensity: the constant stride lets the loop vectorise
-            bad |= _chunk_cells(flat[s * 4 :], 4, m, codes, cells, chunk_codes)
+            bad = max(bad, _chunk_cells(flat[s * 4 :], 4, m, codes, cells, chunk_codes))
         else:
-            bad |= _chunk_cells(flat[s * ncol :], ncol, m, codes, cells, chunk_codes)
+            bad = max(bad, _chunk_cells(flat[s * ncol :], ncol, m, codes, cells, chunk_codes))
         _scatter_max(cells, chunk_codes, hmap, m)
     return bad
 
