@@ -200,9 +200,10 @@ def test_response_worked_by_hand():
                                [1 - 0.32, 0.98, 1 - 0.32, 1 - 0.17, 1 - 0.27])
     np.testing.assert_allclose(keep_probability(r, t, 120.0, refl, cos, np.full(5, 0.5)),
                                0.5 * keep_probability(r, t, 120.0, refl, cos))
-    np.testing.assert_allclose(intensity(r, np.array([0.0, 0.0, 150.0]), np.full(3, 0.5),
-                                         np.array([1.0, 0.0, 1.0])),
-                               [0.5, 0.5 * 0.4, 0.5 / np.e])
+    # Lambert-like in the incidence (weight 0.6), half at the 35 m knee
+    np.testing.assert_allclose(intensity(r, np.array([0.0, 0.0, 35.0, 70.0]), np.full(4, 0.5),
+                                         np.array([1.0, 0.0, 1.0, 1.0])),
+                               [0.5, 0.5 * 0.4, 0.25, 0.5 / 17])
 
 
 def test_intensity_falls_with_range_and_incidence():
@@ -216,7 +217,7 @@ def test_intensity_falls_with_range_and_incidence():
 
 
 def test_dark_paint_reads_low(kitti_drive):
-    # about a third of the cars are dark: their points read near 0, as on real KITTI cars
+    # nearly half of the cars are dark: their points read 0, as do 4 in 10 on real KITTI cars
     sem = np.concatenate([f.point_labels & 0xFFFF for f in kitti_drive])
     value = np.concatenate([f.points[:, 3] for f in kitti_drive])
     car = value[sem == 10]

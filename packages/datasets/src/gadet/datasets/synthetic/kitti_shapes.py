@@ -16,7 +16,7 @@ tail) are wedges (:data:`~gadet.datasets.synthetic.intersect.WEDGE_FRONT` and ``
 the body is open above each wheel (the wheel arch), the wheels sit inside it, and two mirrors
 stand out at the base of the windscreen. Glass (windscreen, side and rear windows) returns a
 hit with a low probability (``GLASS_RETURN``) and reflects little; tyres are dark; paint is
-drawn from a palette in which about a third of the cars are dark (low intensity, more
+drawn from a palette in which nearly half of the cars are dark (low intensity, more
 dropout); number plates are retro-reflective.
 
 The frame: x along the heading (front +x), y left, z up from the bottom; metres.
@@ -35,7 +35,7 @@ GLASS_RETURN = 0.12
 TYRE_REFLECTIVITY = 0.01
 PLATE_REFLECTIVITY = 0.95
 # (probability, reflectivity low, high): black / dark, mid colours, white and silver
-PAINT_PALETTE = ((0.4, 0.0, 0.02), (0.35, 0.06, 0.3), (0.25, 0.3, 0.5))
+PAINT_PALETTE = ((0.45, 0.0, 0.02), (0.3, 0.06, 0.3), (0.25, 0.3, 0.42))
 
 
 def draw_paint(rng: np.random.Generator) -> float:

@@ -8,11 +8,13 @@ A :class:`SensorResponse` on a sensor replaces it with a model shaped after KITT
   grazing_cos)`` (``t`` slant range, ``r`` the surface's reflectivity, ``cos`` the
   incidence cosine), then kept only with the hit's own return probability (glass returns little);
 - the range gets Gaussian noise of ``range_noise_m``;
-- the intensity is ``scale * r * ((1 - w) + w cos) * exp(-t / range_decay_m)``, times a
+- the intensity is ``scale * r * ((1 - w) + w cos) / (1 + (t / range_knee_m)^4)``, times a
   log-normal surface texture (``exp(N(0, intensity_texture))``: wear, markings, dirt) plus noise,
-  clipped to [0, 0.99] and rounded down to ``intensity_step`` (KITTI stores hundredths), so
+  clipped to [0, 0.99], read as 0 below ``intensity_floor`` (the receiver's threshold) and
+  rounded down to ``intensity_step`` (KITTI stores hundredths), so
   dark paint and glass read near 0 as they do in the real sweeps (about 4 in 10 of the points
-  on real KITTI cars have an intensity below 0.01).
+  on real KITTI cars have an intensity below 0.01), and so does most of what lies beyond 50 m
+  (on the real sweeps, 7 in 10 points beyond 40 m: the response falls steeply there).
 
 Shapes: ``H`` hits, ``N`` kept points. Lengths in metres.
 """
@@ -44,12 +46,14 @@ class SensorResponse:
         Multiplies every intensity (a rig's gain).
     incidence_weight : float
         ``w`` in [0, 1]: how much the intensity follows the incidence cosine.
-    range_decay_m : float
-        The intensity falls as ``exp(-t / range_decay_m)``.
+    range_knee_m : float
+        The intensity falls as ``1 / (1 + (t / range_knee_m)^4)``: half at this range.
     intensity_texture : float
         Standard deviation of the log of the multiplicative surface texture.
     intensity_noise : float
         Standard deviation of the additive intensity noise.
+    intensity_floor : float
+        Intensities below it read 0.
     intensity_step : float
         Intensities are rounded down to a multiple of it (0: no rounding).
     """
@@ -63,9 +67,10 @@ class SensorResponse:
     range_noise_m: float = 0.02
     intensity_scale: float = 1.0
     incidence_weight: float = 0.6
-    range_decay_m: float = 150.0
+    range_knee_m: float = 35.0
     intensity_texture: float = 0.3
     intensity_noise: float = 0.015
+    intensity_floor: float = 0.03
     intensity_step: float = 0.01
 
     def __post_init__(self) -> None:
@@ -74,11 +79,11 @@ class SensorResponse:
             v = getattr(self, name)
             if not 0.0 <= v <= 1.0:
                 raise ValueError(f"SensorResponse.{name} must be in [0, 1], got {v}")
-        for name in ("dark_reflectivity", "grazing_cos", "range_decay_m"):
+        for name in ("dark_reflectivity", "grazing_cos", "range_knee_m"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"SensorResponse.{name} must be > 0, got {getattr(self, name)}")
         for name in ("range_noise_m", "intensity_scale", "intensity_texture", "intensity_noise",
-                     "intensity_step"):
+                     "intensity_floor", "intensity_step"):
             if getattr(self, name) < 0:
                 raise ValueError(f"SensorResponse.{name} must be >= 0, got {getattr(self, name)}")
 
@@ -100,7 +105,7 @@ def intensity(response: SensorResponse, t: np.ndarray, refl: np.ndarray,
     """Noise-free intensity of each hit, shape (H,), before clipping and rounding."""
     w = response.incidence_weight
     return (response.intensity_scale * refl * ((1.0 - w) + w * cos_inc)
-            * np.exp(-t / response.range_decay_m))
+            / (1.0 + (t / response.range_knee_m) ** 4))
 
 
 def respond(
@@ -116,6 +121,7 @@ def respond(
     value = (intensity(response, t, refl, cos_inc) * texture
              + rng.normal(0.0, response.intensity_noise, len(t)))
     value = np.clip(value, 0.0, 0.99)
+    value = np.where(value < response.intensity_floor, 0.0, value)
     if response.intensity_step > 0:
         value = np.floor(value / response.intensity_step + 1e-9) * response.intensity_step
     xyz = d_sensor * t_noisy[:, None]
