@@ -36,7 +36,7 @@ from gadet.geometry._kernels.records import CodeGrid, FilterScratch, Labeller, L
 _EMPTY_BIN = np.int16(np.iinfo(np.int16).min)
 _EMPTY = np.int16(np.iinfo(np.int16).max)
 
-@kernel
+@kernel(inline=True)
 def _min_into(a, b, out, n):
     """``out[:n] = minimum(a[:n], b[:n])`` for distinct int16 arrays."""
     for c in range(n):
@@ -45,7 +45,7 @@ def _min_into(a, b, out, n):
         out[c] = y if y < x else x
 
 
-@kernel
+@kernel(inline=True)
 def _min_in_place(acc, b, n):
     """``acc[:n] = minimum(acc[:n], b[:n])`` for distinct int16 arrays (vectorised: the
     same-index update needs no overlap check, which ``_min_into(acc, b, acc)`` would fail)."""
@@ -158,7 +158,7 @@ def bin_max(flat, ncol, codes, hmap, cell_of, chunk_codes):
     return bad
 
 
-@kernel
+@kernel(inline=True)
 def _prepare_row(h_row, out, n, r):
     """``out[r : r + n] = h_row[:n] - 1``, wrapping (empty ``INT16_MIN`` becomes ``INT16_MAX``),
     and ``r`` cells of ``INT16_MAX`` on each side; whether any cell of the row holds a point."""
@@ -175,7 +175,7 @@ def _prepare_row(h_row, out, n, r):
     return seen
 
 
-@kernel
+@kernel(inline=True)
 def _decode_row(acc, own, q, offset, height_out, n):
     """One row of heights from the filtered codes; NaN where the cell's own entry is empty.
 
@@ -188,7 +188,7 @@ def _decode_row(acc, own, q, offset, height_out, n):
         height_out[j] = nan if own[j] == _EMPTY_BIN else h
 
 
-@kernel
+@kernel(inline=True)
 def _decode_row_lowered(acc, own, q, offset, height_out, n, lowering):
     """:func:`_decode_row`, then a cell above its block's limit takes its block's ground."""
     nan = np.float32(np.nan)
@@ -207,7 +207,7 @@ def _emit_row(acc, own, q, offset, height_out, n, lowering):
         _decode_row(acc, own, q, offset, height_out, n)
 
 
-@kernel
+@kernel(inline=True)
 def _spread_blocks(lowering, bi, n):
     """One output row's ground and limit: block row ``bi``'s values over its cells."""
     block = lowering.block
@@ -220,21 +220,13 @@ def _spread_blocks(lowering, bi, n):
             limit_row[bj * block + u] = limit[bj]
 
 
-@kernel
-def _any_point(h_row, n):
-    seen = False
-    for c in range(n):
-        seen |= h_row[c] != _EMPTY_BIN
-    return seen
-
-
-@kernel
+@kernel(inline=True)
 def _fill_row(out, value, n):
     for j in range(n):
         out[j] = value
 
 
-@kernel
+@kernel(inline=True)
 def _copy_row(src, out, n):
     for j in range(n):
         out[j] = src[j]
@@ -251,14 +243,15 @@ def filter_decode(hmap, n_x, n_y, r, q, offset, shifts, scratch, height_out, low
     prefix of the next block up to ``i + 2 r`` (a running row), so three mins per cell for any
     window. Rows without a point are all ``INT16_MAX`` (the identity of min) after the pass along
     y, so a flag stands in for them and they are skipped; an output row whose own cells are all
-    empty is all NaN. Both skips are exact, and most rows of a 360-degree sweep are sparse.
+    empty is all NaN. Both skips are exact, and most rows of a 360-degree sweep are sparse. The
+    row helpers are inlined: a call per row and helper costs a sixth of the filter.
 
     Parameters
     ----------
-    hmap : ndarray of shape (n_x * n_y + 1,), int16
-        The binned height map, ``INT16_MIN`` where empty. Read only: a code ``c`` is filtered as
-        ``c - 1`` and empty as ``INT16_MAX`` (the identity of min), as in the numpy path, and
-        the ``r`` cells past each edge as empty.
+    hmap : ndarray of shape (>= n_x * n_y,), int16
+        The binned height map (:func:`bin_max`), ``INT16_MIN`` where empty. Read only: a code
+        ``c`` is filtered as ``c - 1`` and empty as ``INT16_MAX`` (the identity of min), as in
+        the numpy path, and the ``r`` cells past each edge as empty.
     q, offset : float32
         A filtered (shifted) code ``c`` decodes to ``c * q + offset``.
     shifts : ndarray of int64
@@ -273,7 +266,7 @@ def filter_decode(hmap, n_x, n_y, r, q, offset, shifts, scratch, height_out, low
     lowering : Lowering
         The coarse ground the decoded heights are lowered onto (``block`` 0: none).
     """
-    ring, ring_full, row_a, row_b, acc, prefix = scratch
+    ring, ring_full, row_a, row_b, acc, prefix, seen = scratch
     y_p = n_y + 2 * r
     w = 2 * r + 1
     n_sh = len(shifts)
@@ -286,6 +279,7 @@ def filter_decode(hmap, n_x, n_y, r, q, offset, shifts, scratch, height_out, low
         g = ii - r  # the grid row; the r rows past each edge are empty
         full = 0 <= g < n_x and _prepare_row(hmap[g * n_y :], dst0, n_y, r)
         ring_full[t] = full
+        seen[t] = full  # whether grid row g holds a point, read when row g is output
         if full:
             src = row_a
             m = y_p
@@ -320,7 +314,7 @@ def filter_decode(hmap, n_x, n_y, r, q, offset, shifts, scratch, height_out, low
         if lowering.block > 0 and i % lowering.block == 0:
             _spread_blocks(lowering, i // lowering.block, n_y)
         own = hmap[i * n_y :]
-        if not _any_point(own, n_y):
+        if not seen[(i + r) % w]:  # grid row i, prepared r rows ago
             _fill_row(height_out[i], nan, n_y)
             continue
         s = i % w  # the window is suffix s of its block and the prefix of the next up to ii
@@ -514,7 +508,7 @@ def estimate(p, grid, r, shifts, tolerance_m, pits, coarse=None):
     work.hmap.fill(_EMPTY_BIN)
     flat = (p if p.flags.c_contiguous else np.ascontiguousarray(p)).reshape(-1)
     ncol = p.shape[1]
-    cell_of = np.empty(len(p), dtype=np.int32)
+    cell_of = _cell_buffer(len(p))
     if bin_max(flat, ncol, codes, work.hmap, cell_of, work.chunk_codes):
         return None
     lowering = _NO_LOWERING
@@ -552,6 +546,15 @@ class _Scratch(NamedTuple):
 
 
 _SCRATCH = threading.local()
+
+
+def _cell_buffer(n: int) -> np.ndarray:
+    """A per-thread (n,) int32 buffer for the points' cells, kept at the largest size asked
+    for: a fresh one per call is page-faulted in, a cost that grows with the points."""
+    buf = getattr(_SCRATCH, "cells", None)
+    if buf is None or len(buf) < n:
+        _SCRATCH.cells = buf = np.empty(n, np.int32)
+    return buf[:n]
 _CHUNK = 512  # points per chunk of bin_max: its codes stay in L1
 
 
@@ -563,7 +566,8 @@ def _scratch(n_x: int, n_y: int, r: int) -> _Scratch:
         w = 2 * r + 1
         rows = FilterScratch(
             np.empty((w, n_y), np.int16), np.empty(w, bool), np.empty(n_y + 2 * r, np.int16),
-            np.empty(n_y + 2 * r, np.int16), np.empty(n_y, np.int16), np.empty(n_y, np.int16))
+            np.empty(n_y + 2 * r, np.int16), np.empty(n_y, np.int16), np.empty(n_y, np.int16),
+            np.empty(w, bool))
         hmap = np.empty(n_x * n_y + 1, np.int16)
         close_rows = np.empty((8, n_y), np.int16)
         _SCRATCH.cache = cached = ((n_x, n_y, r), _Scratch(

@@ -74,8 +74,9 @@ class Lowering(NamedTuple):
 
 class FilterScratch(NamedTuple):
     """The compiled min filter's work rows (``_kernels.ground.filter_decode``), int16 but for
-    ``ring_full``: the ring of y-passes (2 r + 1, n_y) and its flags (2 r + 1,) bool, two rows
-    of the y-pass (n_y + 2 r,), one output row and the running prefix (n_y,)."""
+    the flags: the ring of y-passes (2 r + 1, n_y) and its flags (2 r + 1,) bool, two rows
+    of the y-pass (n_y + 2 r,), one output row and the running prefix (n_y,), and a ring of
+    (2 r + 1,) bool flags of which grid rows hold a point."""
 
     ring: np.ndarray
     ring_full: np.ndarray
@@ -83,6 +84,7 @@ class FilterScratch(NamedTuple):
     row_b: np.ndarray
     acc: np.ndarray
     prefix: np.ndarray
+    seen: np.ndarray
 
 
 class Slices(NamedTuple):
