@@ -6,8 +6,8 @@ Usage::
     .venv/bin/python bench/ablation.py [--out runs/ablation] [--steps 2000] [--seed 0]
 
 Both variants train with the same seed, steps, data and model (``configs/ablation.yaml``), on a
-hilly synthetic world; only ``--data.ground`` differs (anchor z, BEV height slices and GT
-sampling all follow it). Both are evaluated on held-out drives simulated with other seeds, with
+hilly synthetic world; only ``--data.transform.ground`` differs (anchor z, BEV height slices and
+GT sampling all follow it). Both are evaluated on held-out drives simulated with other seeds, with
 the 360° protocol at IoU 0.7 and 0.5 (``pipelines.chain`` states what GT counts). Writes
 ``bench/results/ablation.json`` and prints the markdown table that BENCHMARKS.md quotes.
 
@@ -24,6 +24,8 @@ from pathlib import Path
 
 from _machine import machine  # bench/, the script's folder, is on sys.path
 
+from gadet.models.settings import from_plain
+from gadet.models.transform import TransformSettings
 from pipelines import chain
 
 REPO = Path(__file__).resolve().parents[1]
@@ -63,8 +65,8 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     out = args.out.resolve()
     cfg = chain.load_yaml(args.config)
-    data = cfg["data"]
-    classes = data["classes"]
+    settings = from_plain(TransformSettings, cfg["data"]["transform"])
+    classes, grid = list(settings.classes), settings.grid
     times = chain.StageTimes()
     train, heldout, _ = chain.synthetic_world(args, out, times)
 
@@ -74,8 +76,8 @@ def main(argv: list[str] | None = None) -> int:
         _, pred = chain.fit_and_predict(
             args, config=args.config, ground=variant, train=train, heldout=heldout,
             run_dir=run_dir, times=times, label=variant)
-        frames = chain.load_eval_frames(heldout, pred, classes, data["x_range_m"],
-                                        data["y_range_m"])
+        frames = chain.load_eval_frames(heldout, pred, classes, (grid.x_min_m, grid.x_max_m),
+                                        (grid.y_min_m, grid.y_max_m))
         metrics = chain.evaluate_frames(frames, classes)
         (run_dir / "metrics.md").write_text(metrics.to_markdown())
         results[variant] = {

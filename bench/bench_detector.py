@@ -54,10 +54,6 @@ RESULT = REPO / "bench" / "results" / "detector.json"
 PRUNE = "all"
 TRAIN_TARGET_S = 1.0
 INFER_TARGET_S = 0.25
-DATA_KEYS = (
-    "classes", "anchor_sizes", "x_range_m", "y_range_m", "z_range_m", "cell_size_m",
-    "ground_window_m", "anchor_stride_m", "anchor_min_points",
-)
 
 
 def stats(values: list[float]) -> dict[str, float]:
@@ -82,32 +78,30 @@ def load_frames(n: int) -> list[tuple[np.ndarray, np.ndarray, list[str]]]:
     return frames
 
 
-def settings() -> tuple[dict, dict]:
+def settings():
+    """The input settings of configs/data/synthetic.yaml and the model records of
+    configs/model/cpu.yaml (plain values)."""
     import yaml
+
+    from gadet.models.settings import from_plain
+    from gadet.models.transform import TransformSettings
 
     data = yaml.safe_load((REPO / "configs" / "data" / "synthetic.yaml").read_text())["data"]
     model = yaml.safe_load((REPO / "configs" / "model" / "cpu.yaml").read_text())["model"]
-    return {k: data[k] for k in DATA_KEYS}, model
+    return from_plain(TransformSettings, data["transform"]), model
 
 
 def build(ground: str):
     import torch
 
-    from gadet.geometry.grid import BevGrid
     from gadet.models.data import FrameEncoder
     from gadet.models.lit import GroundAwareDetector
 
-    data, model_cfg = settings()
+    transform, model_cfg = settings()
+    transform = transform.replace(ground=ground, anchor_prune=PRUNE)
     torch.manual_seed(0)
-    model = GroundAwareDetector(**data, ground=ground, anchor_prune=PRUNE, **model_cfg)
-    grid = BevGrid(*data["x_range_m"], *data["y_range_m"], *data["z_range_m"],
-                   data["cell_size_m"])
-    encoder = FrameEncoder(
-        grid=grid, classes=data["classes"], anchor_sizes=data["anchor_sizes"], ground=ground,
-        window_m=data["ground_window_m"], anchor_stride_m=data["anchor_stride_m"],
-        min_points=data["anchor_min_points"], prune=PRUNE,
-    )
-    return model, encoder
+    model = GroundAwareDetector(transform=transform, **model_cfg)
+    return model, FrameEncoder(transform)
 
 
 def clock() -> float:

@@ -271,7 +271,10 @@ def main(argv: list[str] | None = None) -> dict:
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
 
+    from gadet.geometry.grid import BevGrid
     from gadet.models.data import ShardDataModule, stream
+    from gadet.models.settings import LoaderSettings
+    from gadet.models.transform import TransformSettings
 
     if args.crc == "zlib":
         import zlib
@@ -283,10 +286,11 @@ def main(argv: list[str] | None = None) -> dict:
         shards, db = write_kitti_shards(frames, Path(tmp))
         n_batches = max(1, args.frames // args.batch_size)
         dm = ShardDataModule(
-            train_shards=shards, cell_size_m=args.cell_size_m, batch_size=args.batch_size,
-            num_workers=0, epoch_length=n_batches, augment=True,
-            gt_database=None if args.no_gt_sampling else db,
-            gt_database_split="train", seed=0,
+            train_shards=shards,
+            transform=TransformSettings(grid=BevGrid(cell_size_m=args.cell_size_m)),
+            loader=LoaderSettings(batch_size=args.batch_size, num_workers=0,
+                                  epoch_length=n_batches),
+            gt_database=None if args.no_gt_sampling else db, gt_database_split="train", seed=0,
         )
         dm.setup("fit")
         if args.database_copies > 1 and dm._gt_database is not None:

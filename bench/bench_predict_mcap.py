@@ -38,16 +38,21 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 CAR = [3.9, 1.6, 1.56]
 DATA = {
-    "classes": ["Car"], "anchor_sizes": {"Car": CAR}, "x_range_m": [-40.0, 40.0],
-    "y_range_m": [-16.0, 16.0], "cell_size_m": 0.2, "ground": "surface",
-    "ground_window_m": 3.0, "anchor_prune": "non_ground", "batch_size": 1, "num_workers": 0,
-    "epoch_length": 1, "augment": False,
+    "transform": {
+        "grid": {"x_min_m": -40.0, "x_max_m": 40.0, "y_min_m": -16.0, "y_max_m": 16.0,
+                 "cell_size_m": 0.2},
+        "classes": ["Car"], "anchor_sizes": {"Car": CAR}, "ground": "surface",
+        "ground_window_m": 3.0, "anchor_prune": "non_ground",
+    },
+    "loader": {"batch_size": 1, "num_workers": 0, "epoch_length": 1},
+    "augment": None,
 }
 MODEL = {
-    "encoder_widths": [16, 32, 32], "encoder_convs_per_stage": 1, "feature_channels": 16,
-    "rpn_hidden": [64], "rpn_batch_size": 128, "rpn_pre_nms_top_n": [1024, 512],
-    "rpn_post_nms_top_n": [128, 64], "roi_hidden": [64], "roi_batch_size": 64,
-    "score_threshold": 0.3, "learning_rate": 0.003,
+    "backbone": {"widths": [16, 32, 32], "convs_per_stage": 1, "feature_channels": 16},
+    "rpn": {"hidden": [64], "batch_size": 128, "pre_nms_top_n": [1024, 512],
+            "post_nms_top_n": [128, 64]},
+    "roi": {"hidden": [64], "batch_size": 64, "score_threshold": 0.3},
+    "optimizer": {"learning_rate": 0.003},
 }
 TRAINER = {"accelerator": "cpu", "devices": 1, "logger": False, "enable_progress_bar": False,
            "enable_model_summary": False, "num_sanity_val_steps": 0}

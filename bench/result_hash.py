@@ -63,13 +63,22 @@ def main() -> int:
     batches = hashlib.sha256()
     with tempfile.TemporaryDirectory() as tmp:
         write_shards(frames, tmp, split="train")
-        # the tolerance became a data-module argument in the redesign; older trees fix it at 0.25
-        extra = ({"ground_tolerance_m": 0.25}
-                 if "ground_tolerance_m" in inspect.signature(ShardDataModule).parameters else {})
+        params = inspect.signature(ShardDataModule).parameters
+        if "transform" in params:  # the settings grouped into records
+            from gadet.models.settings import LoaderSettings
+            from gadet.models.transform import TransformSettings
+
+            settings = {
+                "transform": TransformSettings(grid=BevGrid(cell_size_m=0.2), ground_window_m=2.0,
+                                               ground_tolerance_m=0.25),
+                "loader": LoaderSettings(batch_size=2, num_workers=0, epoch_length=6),
+            }
+        else:  # flat keywords; the tolerance became one in the redesign, older trees fix 0.25
+            settings = {"cell_size_m": 0.2, "ground_window_m": 2.0, "batch_size": 2,
+                        "num_workers": 0, "epoch_length": 6,
+                        **({"ground_tolerance_m": 0.25} if "ground_tolerance_m" in params else {})}
         dm = ShardDataModule(train_shards=f"{tmp}/shards/*.tar",
-                             gt_database=f"{tmp}/gt_database.parquet", cell_size_m=0.2,
-                             ground_window_m=2.0, batch_size=2, num_workers=0, epoch_length=6,
-                             seed=0, **extra)
+                             gt_database=f"{tmp}/gt_database.parquet", seed=0, **settings)
         dm.setup("fit")
         for i, batch in zip(range(6), dm.train_dataloader(), strict=False):
             feed(batches, batch, f"b{i}")

@@ -5,33 +5,23 @@ data:
   train_shards: runs/demo/shards/shards/train-*.tar
   val_shards: runs/demo/shards/shards/val-*.tar
   predict_shards: runs/demo/shards/shards/val-*.tar
-  classes: [Car]
-  anchor_sizes:
-    Car: [3.9, 1.6, 1.56]
-  x_range_m: [-40.0, 40.0]
-  y_range_m: [-16.0, 16.0]
-  cell_size_m: 0.2
-  ground: surface
-  ground_window_m: 3.0  # written out: the recorded results were trained with it
-  # prune anchors on non-ground points only: 2.4x fewer anchors for the RPN on 360-degree
-  # frames, faster steps, and higher AP in the same 500 steps (BENCHMARKS.md, make demo)
-  anchor_prune: non_ground
-  batch_size: 1
-  num_workers: 1
-  epoch_length: 50
-  augment: false
+  transform:
+    grid: {x_min_m: -40.0, x_max_m: 40.0, y_min_m: -16.0, y_max_m: 16.0, cell_size_m: 0.2}
+    classes: [Car]
+    anchor_sizes:
+      Car: [3.9, 1.6, 1.56]
+    ground: surface
+    ground_window_m: 3.0  # written out: the recorded results were trained with it
+    # prune anchors on non-ground points only: 2.4x fewer anchors for the RPN on 360-degree
+    # frames, faster steps, and higher AP in the same 500 steps (BENCHMARKS.md, make demo)
+    anchor_prune: non_ground
+  loader: {batch_size: 1, num_workers: 1, epoch_length: 50}
+  augment: null
 model:
-  encoder_widths: [16, 32, 32]
-  encoder_convs_per_stage: 1
-  feature_channels: 16
-  rpn_hidden: [64]
-  rpn_batch_size: 128
-  rpn_pre_nms_top_n: [1024, 512]
-  rpn_post_nms_top_n: [128, 64]
-  roi_hidden: [64]
-  roi_batch_size: 64
-  score_threshold: 0.3
-  learning_rate: 0.003
+  backbone: {widths: [16, 32, 32], convs_per_stage: 1, feature_channels: 16}
+  rpn: {hidden: [64], batch_size: 128, pre_nms_top_n: [1024, 512], post_nms_top_n: [128, 64]}
+  roi: {hidden: [64], batch_size: 64, score_threshold: 0.3}
+  optimizer: {learning_rate: 0.003}
 trainer:
   accelerator: cpu
   devices: 1

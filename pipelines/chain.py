@@ -157,7 +157,7 @@ def fit_and_predict(
     """
     import shutil
 
-    common = ["--config", config, *extra, f"--data.ground={ground}",
+    common = ["--config", config, *extra, f"--data.transform.ground={ground}",
               f"--data.train_shards={shard_glob(train)}", "--data.val_shards=null",
               f"--data.predict_shards={shard_glob(heldout)}",
               f"--data.gt_database={train / 'gt_database.parquet'}",

@@ -121,7 +121,26 @@ def region_overrides(source: str) -> list[str]:
     if source != "kitti-object":
         return []
     (x0, x1), (y0, y1) = KITTI_OBJECT_REGION_M
-    return [f"--data.x_range_m=[{x0}, {x1}]", f"--data.y_range_m=[{y0}, {y1}]"]
+    grid = "--data.transform.grid"
+    return [f"{grid}.x_min_m={x0}", f"{grid}.x_max_m={x1}", f"{grid}.y_min_m={y0}",
+            f"{grid}.y_max_m={y1}"]
+
+
+def run_settings(cfg: dict, ground: str, source: str = ""):
+    """The input settings the run trains with: the config's ``data.transform``, the ground model
+    of ``--ground`` and the region of ``source`` (:func:`region_overrides`)."""
+    from dataclasses import replace
+
+    from gadet.models.settings import from_plain
+    from gadet.models.transform import TransformSettings
+
+    settings = from_plain(TransformSettings, cfg["data"].get("transform", {})).replace(
+        ground=ground)
+    if source == "kitti-object":
+        (x0, x1), (y0, y1) = KITTI_OBJECT_REGION_M
+        grid = replace(settings.grid, x_min_m=x0, x_max_m=x1, y_min_m=y0, y_max_m=y1)
+        settings = settings.replace(grid=grid)
+    return settings
 
 
 def train_and_predict(args, train: Path, heldout: Path, times: chain.StageTimes,
@@ -174,22 +193,15 @@ def ground_benchmark(args, world: Path, source: str, times: chain.StageTimes) ->
 # -- pictures --------------------------------------------------------------------------------------
 
 
-def pictures(args, cfg: dict, frames: list, pred_frames: list, times: chain.StageTimes,
+def pictures(args, settings, frames: list, pred_frames: list, times: chain.StageTimes,
              ) -> list[Path]:
     """Anchors before/after pruning and detections against the GT on held-out frames."""
     t0 = time.perf_counter()
     from gadet.datasets.plots import plot_anchors, plot_detections
     from gadet.geometry.anchors import generate_anchors
     from gadet.models.data.encoder import FrameEncoder
-    from gadet.models.data.module import ShardDataModule
 
-    data = cfg["data"]
-    dm = ShardDataModule(
-        classes=data["classes"], anchor_sizes=data["anchor_sizes"], x_range_m=data["x_range_m"],
-        y_range_m=data["y_range_m"], cell_size_m=data["cell_size_m"], ground=args.ground,
-        anchor_prune=data.get("anchor_prune", "all"), augment=False, num_workers=0,
-    )
-    enc: FrameEncoder = dm.encoder
+    enc = FrameEncoder(settings)
     grid = enc.grid
     extent = ((grid.x_min_m, grid.x_max_m), (grid.y_min_m, grid.y_max_m))
     out = args.out / "pictures"
@@ -203,7 +215,7 @@ def pictures(args, cfg: dict, frames: list, pred_frames: list, times: chain.Stag
     written.append(plot_anchors(pts, anchors.boxes, anchors.keep, out / "anchors_pruning.png",
                                 extent=extent, title=f"ground-aware anchors ({enc.prune} points "
                                 f"counted), {frame.drive} frame {frame.frame_id}"))
-    wanted = {c.lower() for c in data["classes"]}
+    wanted = {c.lower() for c in settings.classes}
     for k, f in enumerate(pred_frames[: min(2, len(pred_frames))]):
         gt = np.array([n.lower() in wanted for n in f.gt_names], bool)
         written.append(plot_detections(
@@ -247,9 +259,10 @@ def kitti_section(args) -> list[str]:
             demote(md.read_text()), ""]
 
 
-def write_report(args, cfg, metrics, ground, times, pictures_written, heldout: Path,
+def write_report(args, settings, metrics, ground, times, pictures_written, heldout: Path,
                  source: str) -> Path:
     mcaps = sorted((heldout / "mcap").glob("*.mcap")) if (heldout / "mcap").is_dir() else []
+    g = settings.grid
     rel = [p.relative_to(args.out) for p in pictures_written]
     lines = [
         "# gadet demo report",
@@ -259,9 +272,9 @@ def write_report(args, cfg, metrics, ground, times, pictures_written, heldout: P
            f"; {args.train_drives} training drives x {args.train_frames} frames (seed {args.seed}),"
            f" {args.heldout_drives} held-out drives x {args.heldout_frames} frames "
            f"(seed {args.seed + 1000}), hilly terrain."),
-        f"Detector: ground = **{args.ground}**, region x {cfg['data']['x_range_m']} m, "
-        f"y {cfg['data']['y_range_m']} m at {cfg['data']['cell_size_m']} m, classes "
-        f"{cfg['data']['classes']}; checkpoint `model.ckpt`.",
+        f"Detector: ground = **{args.ground}**, region x {[g.x_min_m, g.x_max_m]} m, "
+        f"y {[g.y_min_m, g.y_max_m]} m at {g.cell_size_m} m, classes "
+        f"{list(settings.classes)}; checkpoint `model.ckpt`.",
         "",
         "## Detection (360° protocol, held-out drives)",
         "",
@@ -298,7 +311,7 @@ def main(argv: list[str] | None = None) -> int:
     args.out = args.out.resolve()
     args.out.mkdir(parents=True, exist_ok=True)
     cfg = chain.load_yaml(args.config)
-    classes = cfg["data"]["classes"]
+    classes = list(run_settings(cfg, args.ground).classes)
     times = chain.StageTimes()
     if args.kitti_root is None:
         train, heldout, world, source = synthetic_data(args, times)
@@ -307,14 +320,14 @@ def main(argv: list[str] | None = None) -> int:
         train, heldout, world, source = kitti_data(args, times)
         calib_dir = world / "training" / "calib" if source == "kitti-object" else None
     pred = train_and_predict(args, train, heldout, times, calib_dir, source)
-    if source == "kitti-object":
-        cfg["data"]["x_range_m"], cfg["data"]["y_range_m"] = KITTI_OBJECT_REGION_M
+    settings = run_settings(cfg, args.ground, source)
+    grid = settings.grid
 
     t0 = time.perf_counter()
     from gadet.datasets.evaluation import plot_pr_curves
 
-    eval_frames = chain.load_eval_frames(heldout, pred, classes, cfg["data"]["x_range_m"],
-                                         cfg["data"]["y_range_m"])
+    eval_frames = chain.load_eval_frames(heldout, pred, classes, (grid.x_min_m, grid.x_max_m),
+                                         (grid.y_min_m, grid.y_max_m))
     metrics = chain.evaluate_frames(eval_frames, classes)
     chain.write_json(args.out / "eval" / "metrics.json", metrics.to_dict())
     (args.out / "eval" / "metrics.md").write_text(metrics.to_markdown())
@@ -325,14 +338,14 @@ def main(argv: list[str] | None = None) -> int:
 
     ground = ground_benchmark(args, world, source, times)
     frames = chain.read_shard_frames(heldout)
-    written = pictures(args, cfg, frames, eval_frames, times)
+    written = pictures(args, settings, frames, eval_frames, times)
     for png in (f"pr_{classes[0]}_bev_iou0.5_distance_easy.png",
                 f"pr_{classes[0]}_bev_iou0.5_distance_hard.png"):
         if (args.out / "eval" / "plots" / png).is_file():
             written.append(args.out / "eval" / "plots" / png)
     ground_png = args.out / "ground"
     written += sorted(ground_png.glob("*.png")) if ground_png.is_dir() else []
-    report = write_report(args, cfg, metrics, ground, times, written, heldout, source)
+    report = write_report(args, settings, metrics, ground, times, written, heldout, source)
     head = chain.headline(metrics, classes[0])
     chain.write_json(args.out / "summary.json", {"headline_R40": head, "seconds": times.seconds})
     print(f"\n{classes[0]} AP (R40): " + ", ".join(

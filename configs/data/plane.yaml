@@ -1,3 +1,4 @@
 # Stack after a data config: the uniplanar baseline of the paper's ablation (one RANSAC plane).
 data:
-  ground: plane
+  transform:
+    ground: plane

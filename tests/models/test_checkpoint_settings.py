@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 import yaml
-from tests.models.test_cli import CAR, TINY_MODEL, toy_frame, write_shard
+from tests.models.test_cli import CAR, TINY_MODEL, toy_frame, toy_transform, write_shard
 
 from gadet.models.cli import (
     CheckpointSettings,
@@ -32,10 +32,9 @@ def trained(tmp_path_factory):
     cfg = {
         "data": {
             "train_shards": str(shard), "val_shards": str(shard), "predict_shards": str(shard),
-            "classes": ["Car"], "anchor_sizes": {"Car": list(CAR)},
-            "x_range_m": [-10.0, 10.0], "y_range_m": [-10.0, 10.0],
-            "cell_size_m": TRAINED_CELL_M, "ground_window_m": 2.5,
-            "batch_size": 1, "num_workers": 0, "epoch_length": 1, "augment": False,
+            "transform": toy_transform(TRAINED_CELL_M, ground_window_m=2.5),
+            "loader": {"batch_size": 1, "num_workers": 0, "epoch_length": 1},
+            "augment": None,
         },
         "model": TINY_MODEL,
         "trainer": {
@@ -55,11 +54,10 @@ def trained(tmp_path_factory):
 def _config_without_grid(root, cfg, name: str):
     """The training config less every network-shaping setting (the config of another run)."""
     bare = copy.deepcopy(cfg)
-    for key in ("cell_size_m", "x_range_m", "y_range_m", "classes", "anchor_sizes",
-                "ground_window_m"):
-        del bare["data"][key]
-    for key in ("encoder_widths", "feature_channels", "rpn_hidden", "roi_hidden"):
-        del bare["model"][key]
+    del bare["data"]["transform"]
+    del bare["model"]["backbone"]
+    for group in ("rpn", "roi"):
+        del bare["model"][group]["hidden"]
     path = root / name
     path.write_text(yaml.safe_dump(bare))
     return path
@@ -69,14 +67,18 @@ def test_checkpoint_records_the_network_shaping_settings(trained):
     _, _, ckpt = trained
     settings = read_checkpoint_settings(ckpt)
     assert settings.path == ckpt
-    assert settings.data["cell_size_m"] == TRAINED_CELL_M
-    assert settings.data["x_range_m"] == [-10.0, 10.0]
-    assert settings.data["classes"] == ["Car"]
-    assert settings.data["anchor_sizes"] == {"Car": list(CAR)}
-    assert settings.data["ground_window_m"] == 2.5
-    assert settings.model["encoder_widths"] == TINY_MODEL["encoder_widths"]
-    assert settings.model["n_slices"] == 5
-    assert "cell_size_m" not in settings.model  # linked: recorded once, under data
+    assert settings.data["transform.grid.cell_size_m"] == TRAINED_CELL_M
+    assert settings.data["transform.grid.x_min_m"] == -10.0
+    assert settings.data["transform.grid.x_max_m"] == 10.0
+    assert settings.data["transform.classes"] == ["Car"]
+    assert settings.data["transform.anchor_sizes"] == {"Car": list(CAR)}  # one setting
+    assert settings.data["transform.ground_window_m"] == 2.5
+    assert settings.data["transform.n_slices"] == 5
+    assert settings.model["backbone.widths"] == TINY_MODEL["backbone"]["widths"]
+    assert settings.model["rpn.batch_size"] == TINY_MODEL["rpn"]["batch_size"]
+    assert settings.model["seed"] == 0
+    # linked: recorded once, under data
+    assert not any(k.startswith("transform") for k in settings.model)
 
 
 def test_predict_without_the_grid_adopts_the_checkpoints(trained):
@@ -85,30 +87,33 @@ def test_predict_without_the_grid_adopts_the_checkpoints(trained):
     run, out = root / "adopt", root / "adopt" / "out"
     cli = main(["predict", "--config", str(bare), f"--ckpt_path={ckpt}",
                 f"--trainer.default_root_dir={run}", f"--prediction_writer.output_dir={out}",
-                "--model.score_threshold=0.0"])
+                "--model.roi.score_threshold=0.0"])
     # the data module encodes on the checkpoint's grid, the model decodes on it
     assert cli.datamodule.grid.cell_size_m == TRAINED_CELL_M
     assert cli.datamodule.grid.shape == (100, 100)
     assert cli.datamodule.encoder.window_m == 2.5
-    assert cli.model.hparams.cell_size_m == TRAINED_CELL_M
+    assert cli.model.transform_settings.grid.cell_size_m == TRAINED_CELL_M
     # the network is the checkpoint's (the defaults are the paper's, 4x wider)
-    assert cli.model.hparams.encoder_widths == TINY_MODEL["encoder_widths"]
-    assert cli.model.hparams.feature_channels == TINY_MODEL["feature_channels"]
+    assert cli.model.hparams.backbone["widths"] == TINY_MODEL["backbone"]["widths"]
+    assert cli.model.hparams.backbone["feature_channels"] == 8
+    assert cli.model.hparams.rpn["hidden"] == cli.model.hparams.roi["hidden"] == [32]
     # the trainer loads the checkpoint with weights_only=True, not torch's default
     assert cli.config["predict"]["weights_only"] is True
-    # a setting given explicitly that does not shape the network stays as given
-    assert cli.model.hparams.score_threshold == 0.0
+    # a setting given explicitly that does not shape the network stays as given, the others
+    # of its group are the checkpoint's
+    assert cli.model.hparams.roi["score_threshold"] == 0.0
+    assert cli.model.hparams.roi["batch_size"] == TINY_MODEL["roi"]["batch_size"]
     written = yaml.safe_load((run / "config.yaml").read_text())
-    assert written["data"]["cell_size_m"] == TRAINED_CELL_M
-    assert written["data"]["x_range_m"] == [-10.0, 10.0]
-    assert written["model"]["rpn_hidden"] == TINY_MODEL["rpn_hidden"]
+    assert written["data"]["transform"]["grid"]["cell_size_m"] == TRAINED_CELL_M
+    assert written["data"]["transform"]["grid"]["x_min_m"] == -10.0
+    assert written["model"]["rpn"]["hidden"] == TINY_MODEL["rpn"]["hidden"]
     tables = sorted((out / "synthetic" / "toy" / "boxes_lidar").glob("*.npy"))
     assert [p.stem for p in tables] == ["000000", "000001"]
     # the same detections as a predict given the training config itself
     same = root / "adopt" / "same"
     main(["predict", "--config", str(root / "train.yaml"), f"--ckpt_path={ckpt}",
           f"--trainer.default_root_dir={same}", f"--prediction_writer.output_dir={same}",
-          "--model.score_threshold=0.0"])
+          "--model.roi.score_threshold=0.0"])
     assert sum(len(np.load(t)) for t in tables) > 0
     for table in tables:
         np.testing.assert_array_equal(
@@ -124,18 +129,20 @@ def test_predict_with_a_contradicting_cell_size_exits_2_naming_both(trained, cap
     bare = _config_without_grid(root, cfg, "predict_bare2.yaml")
     with pytest.raises(SystemExit) as exc:
         main(["predict", "--config", str(bare), f"--ckpt_path={ckpt}",
-              "--data.cell_size_m=0.1", f"--trainer.default_root_dir={root / 'contra'}"])
+              "--data.transform.grid.cell_size_m=0.1",
+              f"--trainer.default_root_dir={root / 'contra'}"])
     assert exc.value.code == 2
     err = capsys.readouterr().err
-    assert f"--data.cell_size_m 0.1 contradicts the checkpoint's 0.2 ({ckpt})" in err
+    assert (f"predict: error: --data.transform.grid.cell_size_m 0.1 contradicts the "
+            f"checkpoint's 0.2 ({ckpt})") in err
 
 
 def test_a_config_file_that_contradicts_is_named_as_such(trained, capsys):
     root, cfg, ckpt = trained
     other = copy.deepcopy(cfg)
-    other["data"]["cell_size_m"] = 0.1  # the bug: a 0.1 m config with a 0.2 m checkpoint
-    other["data"]["ground"] = "plane"
-    other["model"]["encoder_widths"] = [8, 16, 32]
+    other["data"]["transform"]["grid"]["cell_size_m"] = 0.1  # a 0.1 m config, a 0.2 m checkpoint
+    other["data"]["transform"]["ground"] = "plane"
+    other["model"]["backbone"]["widths"] = [8, 16, 32]
     path = root / "paper.yaml"
     path.write_text(yaml.safe_dump(other))
     with pytest.raises(SystemExit) as exc:
@@ -143,11 +150,11 @@ def test_a_config_file_that_contradicts_is_named_as_such(trained, capsys):
               f"--trainer.default_root_dir={root / 'contra2'}"])
     assert exc.value.code == 2
     err = capsys.readouterr().err
-    assert ("--data.cell_size_m 0.1 (set by a --config file) contradicts the checkpoint's 0.2 "
-            f"({ckpt})") in err
-    assert ("--data.ground plane (set by a --config file) contradicts the checkpoint's "
-            "surface") in err
-    assert ("--model.encoder_widths [8, 16, 32] (set by a --config file) contradicts the "
+    assert ("--data.transform.grid.cell_size_m 0.1 (set by a --config file) contradicts the "
+            f"checkpoint's 0.2 ({ckpt})") in err
+    assert ("--data.transform.ground plane (set by a --config file) contradicts the "
+            "checkpoint's surface") in err
+    assert ("--model.backbone.widths [8, 16, 32] (set by a --config file) contradicts the "
             "checkpoint's [8, 16, 16]") in err
 
 
@@ -174,20 +181,38 @@ def test_an_unreadable_checkpoint_exits_2_naming_it(trained, tmp_path, capsys):
 def test_contradictions_compare_values_not_spellings(tmp_path):
     settings = CheckpointSettings(
         path=tmp_path / "x.ckpt",
-        data={"classes": ["Car"], "x_range_m": [0.0, 70.0], "cell_size_m": 0.1,
-              "anchor_sizes": {"Car": [3.9, 1.6, 1.56]}},
-        model={"encoder_widths": [16, 32]},
+        data={"transform.classes": ["Car"], "transform.grid.x_max_m": 70.0,
+              "transform.grid.cell_size_m": 0.1,
+              "transform.anchor_sizes": {"Car": [3.9, 1.6, 1.56]}},
+        model={"backbone.widths": [16, 32]},
     )
-    same = {"data.classes": ["Car"], "data.x_range_m": [0, 70], "data.cell_size_m": 0.1,
+    same = {"data.transform.classes": ("Car",), "data.transform.grid.x_max_m": 70,
+            "data.transform.grid.cell_size_m": 0.1,
             # sizes of classes not trained do not shape the network
-            "data.anchor_sizes": {"Car": [3.9, 1.6, 1.56], "Cyclist": [1.76, 0.6, 1.73]},
-            "model.encoder_widths": [16, 32]}
+            "data.transform.anchor_sizes": {"Car": (3.9, 1.6, 1.56), "Cyclist": [1.76, 0.6, 1.73]},
+            "model.backbone.widths": (16, 32)}
     assert checkpoint_contradictions(same, settings) == []
-    other = {**same, "data.x_range_m": [-50.0, 50.0], "model.encoder_widths": [16, 32, 64]}
-    lines = checkpoint_contradictions(other, settings, given=["--data.x_range_m=[-50, 50]"])
+    other = {**same, "data.transform.grid.x_max_m": 50.0, "model.backbone.widths": [16, 32, 64]}
+    lines = checkpoint_contradictions(other, settings,
+                                      given=["--data.transform.grid.x_max_m=50"])
     assert lines == [
-        f"--data.x_range_m [-50.0, 50.0] contradicts the checkpoint's [0.0, 70.0] "
+        f"--data.transform.grid.x_max_m 50.0 contradicts the checkpoint's 70.0 "
         f"({tmp_path / 'x.ckpt'})",
-        f"--model.encoder_widths [16, 32, 64] (set by a --config file) contradicts the "
+        f"--model.backbone.widths [16, 32, 64] (set by a --config file) contradicts the "
         f"checkpoint's [16, 32] ({tmp_path / 'x.ckpt'})",
     ]
+
+
+def test_a_checkpoint_of_flat_settings_exits_2_naming_it(trained, tmp_path, capsys):
+    root, _, _ = trained
+    old = tmp_path / "flat.ckpt"
+    torch.save({"hyper_parameters": {"classes": ["Car"], "cell_size_m": 0.2, "rpn_hidden": [64]},
+                "state_dict": {}}, old)
+    with pytest.raises(ValueError, match=f"checkpoint {old} records its settings as flat"):
+        read_checkpoint_settings(old)
+    with pytest.raises(SystemExit) as exc:
+        main(["predict", "--config", str(root / "train.yaml"), f"--ckpt_path={old}",
+              f"--trainer.default_root_dir={tmp_path}"])
+    assert exc.value.code == 2
+    assert f"predict: error: checkpoint {old} records its settings as flat" in (
+        capsys.readouterr().err)

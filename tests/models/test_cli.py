@@ -1,12 +1,14 @@
 """Tests of gadet.models.cli: the LightningCLI on tiny synthetic shards.
 
-The shards are written here with webdataset.TarWriter in the fixed sample format of
-CONTRACTS.md, from hand-made frames: a flat ground plane of points and box-shaped car clusters.
+The shards are written here with webdataset.TarWriter in the shards' sample format
+(:mod:`gadet.datasets.shards`), from hand-made frames: a flat ground plane of points and
+box-shaped car clusters.
 """
 
 import io
 import json
 import math
+from pathlib import Path
 
 import lightning as L
 import numpy as np
@@ -73,11 +75,19 @@ def write_shard(path, frames) -> None:
 
 
 TINY_MODEL = {
-    "encoder_widths": [8, 16, 16], "encoder_convs_per_stage": 1, "feature_channels": 8,
-    "rpn_hidden": [32], "rpn_batch_size": 64, "rpn_pre_nms_top_n": [256, 128],
-    "rpn_post_nms_top_n": [32, 16], "roi_hidden": [32], "roi_batch_size": 32,
-    "score_threshold": 0.05, "learning_rate": 0.003,
+    "backbone": {"widths": [8, 16, 16], "convs_per_stage": 1, "feature_channels": 8},
+    "rpn": {"hidden": [32], "batch_size": 64, "pre_nms_top_n": [256, 128],
+            "post_nms_top_n": [32, 16]},
+    "roi": {"hidden": [32], "batch_size": 32, "score_threshold": 0.05},
+    "optimizer": {"learning_rate": 0.003},
 }
+
+
+def toy_transform(cell_size_m: float, **more) -> dict:
+    """The ``data.transform`` of the toy frames: Car only, a 20 x 20 m region."""
+    grid = {"x_min_m": -10.0, "x_max_m": 10.0, "y_min_m": -10.0, "y_max_m": 10.0,
+            "cell_size_m": cell_size_m}
+    return {"grid": grid, "classes": ["Car"], "anchor_sizes": {"Car": list(CAR)}, **more}
 
 
 @pytest.fixture(scope="module")
@@ -94,9 +104,9 @@ def config(tmp_path_factory):
             "train_shards": str(root / "shards" / "train-000000.tar"),
             "val_shards": str(root / "shards" / "val-000000.tar"),
             "predict_shards": str(root / "shards" / "val-000000.tar"),
-            "classes": ["Car"], "anchor_sizes": {"Car": list(CAR)},
-            "x_range_m": [-10.0, 10.0], "y_range_m": [-10.0, 10.0], "cell_size_m": 0.4,
-            "batch_size": 1, "num_workers": 0, "epoch_length": 3, "augment": False,
+            "transform": toy_transform(0.4),
+            "loader": {"batch_size": 1, "num_workers": 0, "epoch_length": 3},
+            "augment": None,
         },
         "model": TINY_MODEL,
         "trainer": {
@@ -114,9 +124,11 @@ def test_fast_dev_run_links_the_data_settings_into_the_model(config):
     cli = main(["fit", "--config", str(cfg), "--trainer.fast_dev_run=true",
                 f"--trainer.default_root_dir={root / 'fdr'}"])
     assert cli.trainer.global_step == 1
-    hp = cli.model.hparams
-    assert hp.cell_size_m == 0.4 and hp.classes == ["Car"] and hp.x_range_m == [-10.0, 10.0]
-    assert hp.anchor_sizes == {"Car": list(CAR)}
+    hp = cli.model.hparams.transform  # plain values, as the checkpoint holds them
+    assert hp["grid"]["cell_size_m"] == 0.4 and hp["classes"] == ["Car"]
+    assert (hp["grid"]["x_min_m"], hp["grid"]["x_max_m"]) == (-10.0, 10.0)
+    assert hp["anchor_sizes"] == {"Car": list(CAR)}
+    assert cli.model.transform_settings == cli.datamodule.transform_settings
     assert "val/recall_bev50" in cli.trainer.logged_metrics
     # synthetic 360-degree frames: the distance and points bins, not KITTI's difficulties
     assert "val/Car/bev@0.7_R40/distance_easy" in cli.trainer.logged_metrics
@@ -127,12 +139,14 @@ def test_fast_dev_run_links_the_data_settings_into_the_model(config):
 def test_print_config_shows_the_stacked_configs(config, tmp_path, capsys):
     _, cfg = config
     extra = tmp_path / "more.yaml"
-    extra.write_text(yaml.safe_dump({"model": {"yaw_loss_weight": 2.5}}))
+    extra.write_text(yaml.safe_dump({"model": {"roi": {"yaw_loss_weight": 2.5}}}))
     with pytest.raises(SystemExit):
         main(["fit", "--config", str(cfg), "--config", str(extra), "--print_config"])
     printed = yaml.safe_load(capsys.readouterr().out)
-    assert printed["model"]["yaw_loss_weight"] == 2.5
-    assert printed["data"]["cell_size_m"] == 0.4
+    # the second file changes one setting of the group, the first one's others stay
+    assert printed["model"]["roi"]["yaw_loss_weight"] == 2.5
+    assert printed["model"]["roi"]["batch_size"] == 32
+    assert printed["data"]["transform"]["grid"]["cell_size_m"] == 0.4
 
 
 class Interrupt(L.Callback):
@@ -183,7 +197,7 @@ def test_predict_writes_kitti_files_the_readers_read_back(config):
     out = run / "out"
     main(["predict", "--config", str(cfg), f"--ckpt_path={ckpt}",
           f"--trainer.default_root_dir={run}",  # its config.yaml goes there, not into the cwd
-          f"--prediction_writer.output_dir={out}", "--model.score_threshold=0.0"])
+          f"--prediction_writer.output_dir={out}", "--model.roi.score_threshold=0.0"])
     folder = out / "synthetic" / "toy"
     labels = sorted((folder / "label_2").glob("*.txt"))
     assert [p.stem for p in labels] == ["000010", "000011"]
@@ -202,3 +216,38 @@ def test_predict_writes_kitti_files_the_readers_read_back(config):
             dyaw = np.angle(np.exp(1j * (back[:, 6] - table[:, 6])))
             np.testing.assert_allclose(dyaw, 0, atol=1e-5)
     assert n_total > 0
+
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+@pytest.mark.parametrize(("stack", "expect"), [
+    (["demo.yaml"], {("data", "transform", "grid", "x_min_m"): -40.0,
+                     ("data", "transform", "anchor_prune"): "non_ground",
+                     ("data", "augment"): None, ("model", "rpn", "batch_size"): 128,
+                     ("model", "backbone", "crop_size"): 7}),
+    (["ablation.yaml"], {("data", "augment", "gt_samples"): {"Car": 10},
+                         ("data", "augment", "flip_p"): 0.5,
+                         ("model", "optimizer", "lr_decay_steps"): 700}),
+    (["data/synthetic.yaml", "data/paper_resolution.yaml", "data/plane.yaml", "model/cpu.yaml",
+      "trainer/cpu.yaml"],
+     {("data", "transform", "grid", "cell_size_m"): 0.1,
+      ("data", "transform", "grid", "y_min_m"): -30.0, ("data", "transform", "ground"): "plane",
+      ("model", "rpn", "crop_channels"): 8, ("model", "roi", "batch_size"): 128}),
+    (["data/kitti_object.yaml", "model/paper.yaml", "trainer/gpu.yaml"],
+     {("data", "transform", "grid", "x_min_m"): 0.0, ("data", "loader", "epoch_length"): 3712,
+      ("model", "backbone", "widths"): [32, 64, 128, 256]}),
+])
+def test_every_config_parses_and_stacks(stack, expect, capsys):
+    """The shipped configs are in the records' nested form; a later file changes only the
+    settings it names."""
+    args = [a for name in stack for a in ("--config", str(REPO / "configs" / name))]
+    with pytest.raises(SystemExit) as exc:
+        main(["fit", *args, "--print_config"])
+    assert exc.value.code in (0, None)
+    printed = yaml.safe_load(capsys.readouterr().out)
+    for path, value in expect.items():
+        got = printed
+        for key in path:
+            got = got[key]
+        assert got == value, path

@@ -9,6 +9,7 @@ from __future__ import annotations
 import io
 import json
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +21,7 @@ from gadet.geometry.grid import BevGrid
 from gadet.models.batch import Batch
 from gadet.models.data import (
     IGNORED_CLASS,
+    AugmentSettings,
     EncodedFrame,
     FrameEncoder,
     ShardDataModule,
@@ -27,12 +29,13 @@ from gadet.models.data import (
     decode_sample,
     expand_shards,
 )
+from gadet.models.settings import LoaderSettings
+from gadet.models.transform import TransformSettings
 
 GROUND_Z = -1.7
 SIZES = {"Car": [3.9, 1.6, 1.56], "Pedestrian": [0.8, 0.6, 1.73], "Cyclist": [1.76, 0.6, 1.73]}
-TINY = dict(x_range_m=[-10.0, 10.0], y_range_m=[-10.0, 10.0], z_range_m=[-3.0, 3.0],
-            cell_size_m=0.4)
 TINY_GRID = BevGrid(-10.0, 10.0, -10.0, 10.0, -3.0, 3.0, 0.4)
+TINY_LOADER = LoaderSettings(batch_size=2, num_workers=0, epoch_length=3)
 
 
 def npy(a: np.ndarray) -> bytes:
@@ -310,20 +313,39 @@ def test_encoder_does_not_change_inputs():
 # -- the data module -------------------------------------------------------------------------------
 
 
-def tiny_module(tmp_path: Path, **kw) -> ShardDataModule:
-    args = dict(train_shards=str(tmp_path), val_shards=str(tmp_path), test_shards=str(tmp_path),
-                predict_shards=str(tmp_path), batch_size=2, num_workers=0, epoch_length=3,
-                augment=False, seed=7, **TINY)
-    args.update(kw)
-    return ShardDataModule(**args)
+def tiny_module(tmp_path: Path, *, grid: BevGrid = TINY_GRID, augment=None, seed: int = 7,
+                **loader) -> ShardDataModule:
+    """Every split reads ``tmp_path``; ``loader`` changes :data:`TINY_LOADER`'s fields."""
+    spec = str(tmp_path)
+    return ShardDataModule(spec, spec, spec, spec, transform=TransformSettings(grid=grid),
+                           loader=replace(TINY_LOADER, **loader), augment=augment, seed=seed)
 
 
 def test_module_init_does_no_io_and_exposes_grid(tmp_path):
-    dm = ShardDataModule(train_shards=str(tmp_path / "absent"), **TINY)
+    dm = ShardDataModule(train_shards=str(tmp_path / "absent"),
+                         transform=TransformSettings(grid=TINY_GRID))
     assert dm.grid == TINY_GRID and dm.encoder.grid == TINY_GRID
-    assert dm.hparams.cell_size_m == 0.4 and dm.hparams.classes == ["Car", "Pedestrian", "Cyclist"]
+    hp = dm.hparams  # plain values, as a checkpoint holds them
+    assert hp.transform["grid"]["cell_size_m"] == 0.4
+    assert hp.transform["classes"] == ["Car", "Pedestrian", "Cyclist"]
+    assert hp.loader == {"batch_size": 2, "num_workers": 2, "epoch_length": 1000,
+                         "shuffle_buffer": 64, "retain_freed_memory": True}
+    assert hp.augment["gt_samples"] == {"Car": 15, "Pedestrian": 10, "Cyclist": 10}
+    assert dm.augment_settings == AugmentSettings()
     with pytest.raises(ValueError, match="absent"):
         dm.setup("fit")
+
+
+def test_module_takes_the_plain_form_and_checks_it():
+    dm = ShardDataModule(loader={"batch_size": 1}, augment={"flip_p": 0.0})
+    assert dm.loader_settings == LoaderSettings(batch_size=1)
+    assert dm.augment_settings == AugmentSettings(flip_p=0.0)
+    with pytest.raises(ValueError, match="ShardDataModule: LoaderSettings: need batch_size >= 1"):
+        ShardDataModule(loader={"batch_size": 0})
+    with pytest.raises(ValueError, match=r"ShardDataModule: AugmentSettings: flip_p must be in"):
+        ShardDataModule(augment={"flip_p": 2.0})
+    with pytest.raises(ValueError, match="ShardDataModule: on_damaged must be"):
+        ShardDataModule(on_damaged="ignore")
 
 
 def test_module_val_reads_every_frame_once_in_order(tmp_path):
@@ -385,10 +407,10 @@ def test_module_train_epoch_length_and_seed(tmp_path):
 
 def test_module_train_with_flip_rotation_scale(tmp_path):
     write_shards(tmp_path, n_shards=1, per_shard=2)
-    wide = dict(x_range_m=[-20.0, 20.0], y_range_m=[-20.0, 20.0])  # holds every rotated point
-    dm = tiny_module(tmp_path, augment=True, gt_database=None, epoch_length=2, batch_size=1,
-                     rotation_max_deg=30.0, scale_range=[0.9, 1.1], **wide)
-    plain = tiny_module(tmp_path, augment=False, batch_size=1, **wide)
+    wide = BevGrid(-20.0, 20.0, -20.0, 20.0, -3.0, 3.0, 0.4)  # holds every rotated point
+    augment = AugmentSettings(rotation_max_rad=math.radians(30.0), scale_range=(0.9, 1.1))
+    dm = tiny_module(tmp_path, grid=wide, augment=augment, epoch_length=2, batch_size=1)
+    plain = tiny_module(tmp_path, grid=wide, batch_size=1)
     for m in (dm, plain):
         m.setup("fit")
     aug = list(dm.train_dataloader())

@@ -62,10 +62,12 @@ def run_ddp(shards: str, out: str) -> None:
         def configure_optimizers(self):
             return torch.optim.SGD(self.parameters(), lr=0.1)
 
+    grid = {"x_min_m": -10.0, "x_max_m": 10.0, "y_min_m": -10.0, "y_max_m": 10.0,
+            "cell_size_m": 0.4}
     dm = ShardDataModule(
-        train_shards=shards, val_shards=shards, test_shards=shards, batch_size=1, num_workers=2,
-        epoch_length=EPOCH_LENGTH, augment=False, seed=3, x_range_m=[-10.0, 10.0],
-        y_range_m=[-10.0, 10.0], cell_size_m=0.4,
+        train_shards=shards, val_shards=shards, test_shards=shards, transform={"grid": grid},
+        loader={"batch_size": 1, "num_workers": 2, "epoch_length": EPOCH_LENGTH}, augment=None,
+        seed=3,
     )
     model = Recorder()
     trainer = L.Trainer(

@@ -18,6 +18,7 @@ from gadet.models.detector import Detections, TwoStageDetector
 from gadet.models.encoder import BevEncoder
 from gadet.models.rpn import RegionProposalNetwork
 from gadet.models.second_stage import RoiHeads
+from gadet.models.settings import RoiSettings, RpnSettings
 
 GRID = BevGrid(-10, 10, -10, 10, -3, 3, 0.4)
 GROUND_Z = -1.7
@@ -112,19 +113,12 @@ def tiny_detector(seed: int = 0) -> TwoStageDetector:
     return TwoStageDetector(
         BevEncoder(6, widths=(16, 32, 32), convs_per_stage=1, out_channels=16, out_stride=2),
         RegionProposalNetwork(
+            RpnSettings(hidden=(64,), batch_size=128, pre_nms_top_n=(512, 256),
+                        post_nms_top_n=(64, 32)),
             in_channels=16,
-            hidden=(64,),
-            batch_size_per_frame=128,
-            pre_nms_top_n=(512, 256),
-            post_nms_top_n=(64, 32),
         ),
-        RoiHeads(
-            num_classes=1,
-            in_channels=16,
-            hidden=(64,),
-            batch_size_per_frame=64,
-            score_threshold=0.3,
-        ),
+        RoiHeads(RoiSettings(hidden=(64,), batch_size=64, score_threshold=0.3), num_classes=1,
+                 in_channels=16),
         origin_xy_m=(GRID.x_min_m, GRID.y_min_m),
         cell_size_m=GRID.cell_size_m,
     )

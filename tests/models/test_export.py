@@ -22,16 +22,18 @@ from gadet.models.export import (
     load_exported,
 )
 from gadet.models.lit import GroundAwareDetector
+from gadet.models.settings import BackboneSettings, RoiSettings, RpnSettings
+from gadet.models.transform import TransformSettings
 from gadet.models.twins import point_cells_torch
 
 CAR = (3.9, 1.6, 1.56)
 GRID = BevGrid(-10, 10, -10, 10, -3, 3, 0.4)
-SETTINGS = {
-    "x_range_m": [-10.0, 10.0], "y_range_m": [-10.0, 10.0], "cell_size_m": 0.4,
-    "ground_window_m": 2.0, "classes": ["Car"], "anchor_sizes": {"Car": list(CAR)},
-    "encoder_widths": [8, 16, 16], "encoder_convs_per_stage": 1, "feature_channels": 8,
-    "rpn_hidden": [32], "rpn_pre_nms_top_n": [256, 128], "rpn_post_nms_top_n": [32, 16],
-    "roi_hidden": [32], "score_threshold": 0.0, "nms_iou": 0.1,
+TRANSFORM = TransformSettings(grid=GRID, classes=("Car",), anchor_sizes={"Car": CAR},
+                              ground_window_m=2.0)
+NETWORK = {
+    "backbone": BackboneSettings(widths=(8, 16, 16), convs_per_stage=1, feature_channels=8),
+    "rpn": RpnSettings(hidden=(32,), pre_nms_top_n=(256, 128), post_nms_top_n=(32, 16)),
+    "roi": RoiSettings(hidden=(32,), score_threshold=0.0, nms_iou=0.1),
 }
 
 
@@ -65,7 +67,7 @@ def frame(seed: int, n_cars: int = 3, spacing_m: float = 0.25) -> tuple[np.ndarr
 
 def detector(ground: str) -> GroundAwareDetector:
     torch.manual_seed(0)
-    return GroundAwareDetector(**SETTINGS, ground=ground).eval()
+    return GroundAwareDetector(transform=TRANSFORM.replace(ground=ground), **NETWORK).eval()
 
 
 def encoder(ground: str) -> FrameEncoder:

@@ -28,7 +28,8 @@ import torch
 
 STEPS = 3
 TIMEOUT_S = 300
-REGION = {"x_range_m": [-10.0, 10.0], "y_range_m": [-10.0, 10.0], "cell_size_m": 0.4}
+REGION = {"x_min_m": -10.0, "x_max_m": 10.0, "y_min_m": -10.0, "y_max_m": 10.0,
+          "cell_size_m": 0.4}
 CAR = [3.9, 1.6, 1.56]
 
 
@@ -66,14 +67,12 @@ def run_ddp(shards: str, out: str) -> None:
             self.losses.append(float(outputs["loss"]))
 
     L.seed_everything(0, workers=True)
+    transform = {"classes": ["Car"], "anchor_sizes": {"Car": CAR}, "grid": REGION}
     dm = ShardDataModule(
-        train_shards=shards, val_shards=shards, classes=["Car"], anchor_sizes={"Car": CAR},
-        **REGION, batch_size=1, num_workers=0, epoch_length=STEPS, augment=False, seed=1,
+        train_shards=shards, val_shards=shards, transform=transform,
+        loader={"batch_size": 1, "num_workers": 0, "epoch_length": STEPS}, augment=None, seed=1,
     )
-    model = GroundAwareDetector(
-        classes=["Car"], anchor_sizes={"Car": CAR}, **REGION,
-        ground_window_m=dm.encoder.window_m, **_test_cli_module().TINY_MODEL,
-    )
+    model = GroundAwareDetector(transform=transform, **_test_cli_module().TINY_MODEL)
     start = _digest(model)
     record = Record()
     trainer = L.Trainer(
@@ -120,7 +119,8 @@ def test_ddp_fit_two_ranks_step_together(tmp_path):
     assert ranks[0]["losses"] != ranks[1]["losses"]
     ckpt = torch.load(out / "model.ckpt", weights_only=True)
     assert ckpt["global_step"] == STEPS
-    assert ckpt["hyper_parameters"]["x_range_m"] == REGION["x_range_m"]
+    grid = ckpt["hyper_parameters"]["transform"]["grid"]
+    assert {k: grid[k] for k in REGION} == REGION
 
 
 if __name__ == "__main__":

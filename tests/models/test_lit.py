@@ -8,31 +8,34 @@ import math
 
 import lightning as L
 import numpy as np
+import pytest
 import torch
 
 from gadet.geometry.boxes import points_in_boxes
+from gadet.geometry.grid import BevGrid
 from gadet.models.batch import Anchors, Batch
 from gadet.models.detector import Detections
 from gadet.models.lit import GroundAwareDetector
+from gadet.models.settings import (
+    BackboneSettings,
+    OptimizerSettings,
+    RoiSettings,
+    RpnSettings,
+    from_plain,
+)
+from gadet.models.transform import TransformSettings
 
 GROUND_Z = -1.7
 CAR = (3.9, 1.6, 1.56)
-REGION = {"x_range_m": [-10.0, 10.0], "y_range_m": [-10.0, 10.0], "cell_size_m": 0.4}
 TINY = {
-    **REGION,
     # one class: the transform settings' default is KITTI's three
-    "classes": ["Car"], "anchor_sizes": {"Car": list(CAR)},
-    "encoder_widths": [16, 32, 32],
-    "encoder_convs_per_stage": 1,
-    "feature_channels": 16,
-    "rpn_hidden": [64],
-    "rpn_batch_size": 128,
-    "rpn_pre_nms_top_n": [512, 256],
-    "rpn_post_nms_top_n": [64, 32],
-    "roi_hidden": [64],
-    "roi_batch_size": 64,
-    "score_threshold": 0.3,
-    "learning_rate": 3e-3,
+    "transform": TransformSettings(grid=BevGrid(-10.0, 10.0, -10.0, 10.0, cell_size_m=0.4),
+                                   classes=("Car",), anchor_sizes={"Car": CAR}),
+    "backbone": BackboneSettings(widths=(16, 32, 32), convs_per_stage=1, feature_channels=16),
+    "rpn": RpnSettings(hidden=(64,), batch_size=128, pre_nms_top_n=(512, 256),
+                       post_nms_top_n=(64, 32)),
+    "roi": RoiSettings(hidden=(64,), batch_size=64, score_threshold=0.3),
+    "optimizer": OptimizerSettings(learning_rate=3e-3),
 }
 
 
@@ -159,7 +162,8 @@ def test_loss_falls_and_validation_recall_is_logged(tmp_path):
 
 
 def test_step_decay_schedule():
-    model = GroundAwareDetector(**TINY, lr_decay_steps=2, lr_decay_gamma=0.5)
+    opt = OptimizerSettings(learning_rate=3e-3, lr_decay_steps=2, lr_decay_gamma=0.5)
+    model = GroundAwareDetector(**{**TINY, "optimizer": opt})
     conf = model.configure_optimizers()
     opt, sched = conf["optimizer"], conf["lr_scheduler"]["scheduler"]
     assert conf["lr_scheduler"]["interval"] == "step"
@@ -177,17 +181,49 @@ def test_checkpoint_loads_with_weights_only(tmp_path):
     trainer.save_checkpoint(path)
     ckpt = torch.load(path, weights_only=True)
     assert ckpt["global_step"] == 2
-    assert ckpt["hyper_parameters"]["classes"] == ["Car"]
-    assert ckpt["hyper_parameters"]["cell_size_m"] == 0.4
+    hp = ckpt["hyper_parameters"]
+    assert set(hp) >= {"transform", "backbone", "rpn", "roi", "optimizer", "seed"}
+    assert hp["transform"]["classes"] == ["Car"]
+    assert hp["transform"]["grid"]["cell_size_m"] == 0.4
+    assert hp["rpn"]["pre_nms_top_n"] == [512, 256] and hp["roi"]["score_threshold"] == 0.3
+
+    def plain(v):
+        if isinstance(v, dict):
+            return all(isinstance(k, str) and plain(x) for k, x in v.items())
+        if isinstance(v, list):
+            return all(plain(x) for x in v)
+        return v is None or isinstance(v, (str, int, float, bool))
+
+    assert plain(hp)
     again = GroundAwareDetector.load_from_checkpoint(path, weights_only=True)
+    # the records are rebuilt from the plain values, equal to the ones trained with
+    assert again.transform_settings == TINY["transform"]
+    assert again.model.rpn.settings == TINY["rpn"]
+    assert again.model.roi_heads.settings == TINY["roi"]
+    assert again.optimizer_settings == TINY["optimizer"]
     for p, q in zip(model.parameters(), again.parameters(), strict=True):
         assert torch.equal(p, q)
 
 
-def test_bad_arguments_raise():
-    import pytest
+def test_records_or_their_plain_form_build_the_same_model():
+    torch.manual_seed(0)
+    a = GroundAwareDetector(**TINY)
+    torch.manual_seed(0)
+    b = GroundAwareDetector(**{**a.hparams})  # nested dicts, as a checkpoint holds them
+    assert b.transform_settings == a.transform_settings
+    assert from_plain(BackboneSettings, b.hparams.backbone) == TINY["backbone"]
+    for (n, p), (m, q) in zip(a.named_parameters(), b.named_parameters(), strict=True):
+        assert n == m and torch.equal(p, q)
+    # the input has n_slices + 1 channels, the feature map the backbone's
+    assert a.model.encoder.stages[0][0][0].in_channels == 6
+    assert a.model.encoder.top.out_channels == 16
 
-    with pytest.raises(ValueError, match="anchor_sizes"):
-        GroundAwareDetector(classes=["Car", "Tram"])
-    with pytest.raises(ValueError, match="x_range_m"):
-        GroundAwareDetector(x_range_m=[0.0])
+
+def test_bad_arguments_raise():
+    with pytest.raises(ValueError, match="GroundAwareDetector: anchor_sizes"):
+        GroundAwareDetector(transform={"classes": ["Car", "Tram"]})
+    with pytest.raises(ValueError, match=r"GroundAwareDetector: RpnSettings: unknown settings "
+                                         r"\['batch_sizes'\]"):
+        GroundAwareDetector(rpn={"batch_sizes": 64})
+    with pytest.raises(ValueError, match="GroundAwareDetector: BevGrid: x range"):
+        GroundAwareDetector(transform={"grid": {"x_min_m": 0.0, "x_max_m": 0.0}})

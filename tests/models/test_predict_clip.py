@@ -40,7 +40,7 @@ def _write(tmp_path, info, **writer_args):
     det = Detections(boxes=torch.tensor([BOX]), scores=torch.tensor([0.9]),
                      labels=torch.tensor([0]))
     batch = SimpleNamespace(frame_ids=["kitti-object//000076"], info=(info,))
-    module = SimpleNamespace(hparams=SimpleNamespace(classes=["Car"]))
+    module = SimpleNamespace(classes=["Car"])
     writer.write_on_batch_end(None, module, [det], None, batch, 0, 0)
     (label,) = writer.written
     (obj,) = read_label(label)
@@ -68,7 +68,7 @@ def test_a_batch_without_frame_info_keeps_the_default_size(tmp_path):
     det = Detections(boxes=torch.tensor([BOX]), scores=torch.tensor([0.9]),
                      labels=torch.tensor([0]))
     batch = SimpleNamespace(frame_ids=["synthetic/toy/000001"], info=())
-    writer.write_on_batch_end(None, SimpleNamespace(hparams=SimpleNamespace(classes=["Car"])),
+    writer.write_on_batch_end(None, SimpleNamespace(classes=["Car"]),
                               [det], None, batch, 0, 0)
     (obj,) = read_label(writer.written[0])
     # the identity-like default calib of 1242 x 375 is the one of the hand-worked values

@@ -15,6 +15,7 @@ from gadet.models.rpn import (
     match_labels,
     sample_labels,
 )
+from gadet.models.settings import RpnSettings
 
 
 def test_match_labels_thresholds_best_match_and_ignored_gt():
@@ -67,7 +68,7 @@ def _lattice(n: int = 8) -> torch.Tensor:
 
 def test_select_keeps_best_and_suppresses_overlaps():
     rpn = RegionProposalNetwork(
-        in_channels=4, hidden=(8,), post_nms_top_n=(10, 5), nms_iou=0.5
+        RpnSettings(hidden=(8,), post_nms_top_n=(10, 5), nms_iou=0.5), in_channels=4
     ).eval()
     anchors_aa = ops.boxes_to_axis_aligned(_lattice())
     logits = torch.linspace(0, 1, len(anchors_aa))
@@ -85,7 +86,7 @@ def test_select_keeps_best_and_suppresses_overlaps():
 def test_forward_losses_and_empty_scene():
     torch.manual_seed(0)
     enc = BevEncoder(6, widths=(8, 8), convs_per_stage=1, out_channels=8, out_stride=2)
-    rpn = RegionProposalNetwork(in_channels=8, hidden=(16,), batch_size_per_frame=32)
+    rpn = RegionProposalNetwork(RpnSettings(hidden=(16,), batch_size=32), in_channels=8)
     bev = torch.rand(2, 6, 20, 20)
     anchors = _lattice()[None].repeat(2, 1, 1)
     valid = torch.ones(anchors.shape[:2], dtype=torch.bool)

@@ -1,17 +1,19 @@
 """Tests of gadet.models.second_stage.RoiHeads: decoding, NMS, losses."""
 
 import math
+from dataclasses import replace
 
 import torch
 
 from gadet.models import ops
 from gadet.models.rpn import Proposals
 from gadet.models.second_stage import RoiHeads
+from gadet.models.settings import RoiSettings
 
 
 def test_postprocess_decodes_thresholds_and_suppresses():
     heads = RoiHeads(
-        num_classes=2, in_channels=4, hidden=(8,), score_threshold=0.3, nms_iou=0.1
+        RoiSettings(hidden=(8,), score_threshold=0.3, nms_iou=0.1), num_classes=2, in_channels=4
     ).eval()
     props = torch.tensor([[0.0, 0, -1, 4, 2, 1.5], [0.2, 0, -1, 4, 2, 1.5], [5, 5, -1, 1, 1, 1.7]])
     # proposal 0: class 0 (p~0.88); proposal 1 overlaps it with a lower class-0 score;
@@ -35,7 +37,7 @@ def test_postprocess_decodes_thresholds_and_suppresses():
 def test_training_losses_are_finite_and_reach_all_terms():
     torch.manual_seed(0)
     heads = RoiHeads(
-        num_classes=1, in_channels=4, hidden=(8,), batch_size_per_frame=16, yaw_loss_weight=3.0
+        RoiSettings(hidden=(8,), batch_size=16, yaw_loss_weight=3.0), num_classes=1, in_channels=4
     )
     feats = torch.rand(1, 4, 10, 10, requires_grad=True)
     gt = torch.tensor([[[0.0, 0.0, -1.0, 3.9, 1.6, 1.5, math.pi / 3]]])
@@ -58,7 +60,7 @@ def test_training_losses_are_finite_and_reach_all_terms():
     sum(losses.values()).backward()
     assert feats.grad.abs().sum() > 0
     # the yaw weight scales the yaw term only
-    heads.yaw_loss_weight = 1.0
+    heads.settings = replace(heads.settings, yaw_loss_weight=1.0)
     _, l1 = heads(
         feats,
         props,
@@ -73,7 +75,7 @@ def test_training_losses_are_finite_and_reach_all_terms():
 
 
 def test_eval_with_no_proposals_gives_no_detections():
-    heads = RoiHeads(num_classes=1, in_channels=4, hidden=(8,)).eval()
+    heads = RoiHeads(RoiSettings(hidden=(8,)), num_classes=1, in_channels=4).eval()
     props = [Proposals(torch.zeros(0, 6), torch.zeros(0), torch.zeros(0, dtype=torch.bool))]
     dets, losses = heads(torch.rand(1, 4, 10, 10), props, origin_xy_m=(0, 0), cell_size_m=1.0)
     assert losses == {} and dets[0][0].shape == (0, 7)

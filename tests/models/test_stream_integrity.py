@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from tests.models.test_cli import CAR, TINY_MODEL, toy_frame, write_shard
+from tests.models.test_cli import TINY_MODEL, toy_frame, toy_transform, write_shard
 
 from gadet.datasets.frame import Frame, ObjectMeta
 from gadet.datasets.shards import write_shards
@@ -28,9 +28,9 @@ from gadet.models.data import ShardDataModule
 from gadet.models.data.stream import spec_names_shards
 
 DATA = {
-    "classes": ["Car"], "anchor_sizes": {"Car": list(CAR)},
-    "x_range_m": [-10.0, 10.0], "y_range_m": [-10.0, 10.0], "cell_size_m": 0.4,
-    "batch_size": 1, "num_workers": 0, "epoch_length": 2, "augment": False,
+    "transform": toy_transform(0.4),
+    "loader": {"batch_size": 1, "num_workers": 0, "epoch_length": 2},
+    "augment": None,
 }
 TRAINER = {
     "accelerator": "cpu", "devices": 1, "logger": False, "enable_progress_bar": False,
@@ -318,12 +318,13 @@ def test_worker_processes_raise_the_same_error_and_share_the_count(shard_set):
     bad = shard_set / "shards" / "train-000001.tar"
     flip_byte(bad, f"{KEY}.points.npy")
     spec = str(shard_set / "shards" / "train-*.tar")
-    dm = ShardDataModule(val_shards=spec, **{**DATA, "num_workers": 1})
+    dm = ShardDataModule(val_shards=spec, **{**DATA, "loader": {"batch_size": 1, "num_workers": 1}})
     dm.setup("validate")
     with pytest.raises(ShardIntegrityError) as err:
         list(dm.val_dataloader())
     assert f"{bad}: member {KEY}.points.npy: CRC-32 " in str(err.value)
-    dm = ShardDataModule(val_shards=spec, on_damaged="skip", **{**DATA, "num_workers": 2})
+    dm = ShardDataModule(val_shards=spec, on_damaged="skip",
+                         **{**DATA, "loader": {"batch_size": 1, "num_workers": 2}})
     dm.setup("validate")
     ids = sorted(f for b in dm.val_dataloader() for f in b.frame_ids)
     assert ids == [f"synthetic/toy/{k:06d}" for k in (0, 1, 2, 4, 5)]

@@ -12,42 +12,44 @@ from gadet.geometry.grid import BevGrid
 from gadet.models.cli import LINKED_DATA_ARGUMENTS
 from gadet.models.data import FrameEncoder, ShardDataModule
 from gadet.models.lit import GroundAwareDetector
-from gadet.models.transform import (
-    DEFAULT_PLAIN,
-    LINKED_SETTINGS,
-    PLAIN_NAMES,
-    GroundAwareTransform,
-    TransformSettings,
-)
+from gadet.models.settings import from_plain, leaf_names, to_plain
+from gadet.models.transform import GroundAwareTransform, TransformSettings
 
 REPO = Path(__file__).resolve().parents[2]
+TINY_NET = {"backbone": {"widths": [8, 8], "feature_channels": 8}, "rpn": {"hidden": [8]},
+            "roi": {"hidden": [8]}}
 
 
 def test_every_input_setting_has_one_default():
     """The data module's, the LightningModule's and the encoder's defaults are the record's."""
     data = inspect.signature(ShardDataModule).parameters
     model = inspect.signature(GroundAwareDetector).parameters
-    for name in LINKED_SETTINGS:
-        assert data[name].default == DEFAULT_PLAIN[name], name
-        assert model[name].default == DEFAULT_PLAIN[name], name
-    assert model["n_slices"].default == DEFAULT_PLAIN["n_slices"] == 5
-    assert DEFAULT_PLAIN["ground_window_m"] == 3.0 and DEFAULT_PLAIN["cell_size_m"] == 0.2
+    assert data["transform"].default == model["transform"].default == TransformSettings()
     assert FrameEncoder().settings == TransformSettings()
-    assert LINKED_DATA_ARGUMENTS == LINKED_SETTINGS
+    st = TransformSettings()
+    assert st.ground_window_m == 3.0 and st.grid.cell_size_m == 0.2 and st.n_slices == 5
+    # the CLI links every input setting, the records inside expanded
+    assert LINKED_DATA_ARGUMENTS == tuple(f"transform.{n}" for n in leaf_names(TransformSettings))
+    assert LINKED_DATA_ARGUMENTS[:7] == tuple(
+        f"transform.grid.{n}" for n in ("x_min_m", "x_max_m", "y_min_m", "y_max_m", "z_min_m",
+                                        "z_max_m", "cell_size_m"))
+    assert {"transform.anchor_sizes", "transform.n_slices"} <= set(LINKED_DATA_ARGUMENTS)
 
 
 def test_plain_values_round_trip_and_are_plain():
     s = TransformSettings(grid=BevGrid(0, 70, -40, 40, -3, 3, 0.1), classes=("Car",),
                           anchor_sizes={"Car": [3.9, 1.6, 1.56]}, ground="plane",
                           ground_window_m=2.5, anchor_prune="non_ground", n_slices=3)
-    plain = s.plain()
-    assert tuple(plain) == PLAIN_NAMES
-    assert plain["x_range_m"] == [0.0, 70.0] and plain["anchor_sizes"] == {"Car": [3.9, 1.6, 1.56]}
+    plain = to_plain(s)
+    assert plain["grid"] == {"x_min_m": 0, "x_max_m": 70, "y_min_m": -40, "y_max_m": 40,
+                             "z_min_m": -3, "z_max_m": 3, "cell_size_m": 0.1}
+    assert plain["classes"] == ["Car"] and plain["anchor_sizes"] == {"Car": [3.9, 1.6, 1.56]}
     assert all(isinstance(v, (str, int, float, list, dict)) for v in plain.values())
-    assert TransformSettings.from_plain(plain) == s
-    # unknown keys (other hyperparameters) are left out, missing ones take the defaults
-    assert TransformSettings.from_plain({"seed": 3, "learning_rate": 0.1}) == TransformSettings()
-    assert TransformSettings.from_plain({"cell_size_m": 0.4}).grid == BevGrid(cell_size_m=0.4)
+    assert from_plain(TransformSettings, plain) == s
+    # missing ones take the defaults, a record in the record too
+    assert from_plain(TransformSettings, {}) == TransformSettings()
+    assert from_plain(TransformSettings, {"grid": {"cell_size_m": 0.4}}).grid == BevGrid(
+        cell_size_m=0.4)
 
 
 def test_bad_settings_name_the_setting():
@@ -59,10 +61,13 @@ def test_bad_settings_name_the_setting():
         TransformSettings(ground_window_m=0)
     with pytest.raises(ValueError, match="slice_max_m > slice_min_m"):
         TransformSettings(slice_min_m=1.0, slice_max_m=1.0)
-    with pytest.raises(ValueError, match=r"x_range_m must be \[min, max\], got \[0.0\]"):
-        TransformSettings.from_plain({"x_range_m": [0.0]})
+    with pytest.raises(ValueError, match=r"BevGrid: x range must have max > min, got \[5.0, 1.0\]"):
+        from_plain(TransformSettings, {"grid": {"x_min_m": 5.0, "x_max_m": 1.0}})
+    # the flat names of before are not settings of the record (an old checkpoint says so)
+    with pytest.raises(ValueError, match=r"TransformSettings: unknown settings \['cell_size_m'\]"):
+        from_plain(TransformSettings, {"cell_size_m": 0.1})
     with pytest.raises(ValueError, match="ShardDataModule: ground must be"):
-        ShardDataModule(ground="mesh")
+        ShardDataModule(transform={"ground": "mesh"})
     with pytest.raises(TypeError, match=r"unknown settings \['windw_m'\]"):
         FrameEncoder(windw_m=2.0)
 
@@ -79,12 +84,13 @@ def test_encoder_keywords_change_the_settings():
 
 
 def test_data_module_and_model_record_the_same_settings():
-    args = {"classes": ["Car"], "anchor_sizes": {"Car": [3.9, 1.6, 1.56]},
-            "x_range_m": [-10.0, 10.0], "cell_size_m": 0.4, "ground_window_m": 2.0}
-    dm = ShardDataModule(**args)
-    model = GroundAwareDetector(**args, encoder_widths=[8, 8], feature_channels=8,
-                                rpn_hidden=[8], roi_hidden=[8])
+    transform = {"classes": ["Car"], "anchor_sizes": {"Car": [3.9, 1.6, 1.56]},
+                 "grid": {"x_min_m": -10.0, "x_max_m": 10.0, "cell_size_m": 0.4},
+                 "ground_window_m": 2.0}
+    dm = ShardDataModule(transform=transform)
+    model = GroundAwareDetector(transform=transform, **TINY_NET)
     assert dm.transform_settings == model.transform_settings == dm.encoder.settings
+    assert dm.hparams.transform == model.hparams.transform == to_plain(dm.transform_settings)
     assert dm.transform_settings.grid == BevGrid(-10, 10, -30, 30, -3, 3, 0.4)
 
 
@@ -92,7 +98,7 @@ def test_configs_that_train_write_the_window_out():
     """The demo and the ablation keep the 3 m window their recorded results were trained with."""
     for name in ("demo.yaml", "ablation.yaml"):
         data = yaml.safe_load((REPO / "configs" / name).read_text())["data"]
-        assert data["ground_window_m"] == 3.0, name
+        assert data["transform"]["ground_window_m"] == 3.0, name
 
 
 def test_transform_is_the_encoders_twin_on_a_hand_made_frame():
@@ -116,10 +122,9 @@ def test_transform_is_the_encoders_twin_on_a_hand_made_frame():
 def test_graph_refuses_a_transform_of_other_channels():
     from gadet.models.export import DetectorGraph
 
-    args = {"classes": ["Car"], "anchor_sizes": {"Car": [3.9, 1.6, 1.56]},
-            "x_range_m": [-6.0, 6.0], "y_range_m": [-6.0, 6.0], "cell_size_m": 0.4}
-    model = GroundAwareDetector(**args, encoder_widths=[8, 8], feature_channels=8,
-                                rpn_hidden=[8], roi_hidden=[8])
+    transform = TransformSettings(grid=BevGrid(-6, 6, -6, 6, cell_size_m=0.4), classes=("Car",),
+                                  anchor_sizes={"Car": (3.9, 1.6, 1.56)})
+    model = GroundAwareDetector(transform=transform, **TINY_NET)
     graph = DetectorGraph.from_lightning(model, prune="non_ground", window_m=2.0)
     assert graph.transform.settings == model.transform_settings.replace(
         anchor_prune="non_ground", ground_window_m=2.0)

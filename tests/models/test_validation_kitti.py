@@ -85,11 +85,16 @@ def kitti_shard_config(kitti_frames, tmp_path_factory):
             sink.write(frame_to_sample(frame))
     cfg = {
         "data": {
-            "val_shards": str(shard), "classes": ["Car"], "anchor_sizes": {"Car": list(CAR)},
-            "x_range_m": [0.0, 40.0], "y_range_m": [-20.0, 20.0], "cell_size_m": 0.4,
-            "batch_size": 1, "num_workers": 0, "augment": False,
+            "val_shards": str(shard),
+            "transform": {
+                "grid": {"x_min_m": 0.0, "x_max_m": 40.0, "y_min_m": -20.0, "y_max_m": 20.0,
+                         "cell_size_m": 0.4},
+                "classes": ["Car"], "anchor_sizes": {"Car": list(CAR)},
+            },
+            "loader": {"batch_size": 1, "num_workers": 0},
+            "augment": None,
         },
-        "model": {**TINY_MODEL, "score_threshold": 0.0},
+        "model": {**TINY_MODEL, "roi": {**TINY_MODEL["roi"], "score_threshold": 0.0}},
         "trainer": {"accelerator": "cpu", "devices": 1, "logger": False,
                     "enable_progress_bar": False, "enable_model_summary": False},
     }

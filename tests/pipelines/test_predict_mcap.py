@@ -14,7 +14,7 @@ import yaml
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 from tests.datasets.test_recordings import LAYOUTS, pack_cloud, write_ros2_mcap
-from tests.models.test_cli import CAR, TINY_MODEL, toy_frame, write_shard
+from tests.models.test_cli import TINY_MODEL, toy_frame, toy_transform, write_shard
 
 from gadet.datasets.frame import Frame, ObjectMeta
 from gadet.datasets.kitti.labels import read_label
@@ -48,11 +48,11 @@ def drive(tmp_path_factory):
     cfg = {
         "data": {
             "train_shards": str(train), "val_shards": str(train), "predict_shards": str(bins),
-            "classes": ["Car"], "anchor_sizes": {"Car": list(CAR)},
-            "x_range_m": [-10.0, 10.0], "y_range_m": [-10.0, 10.0], "cell_size_m": 0.4,
-            "batch_size": 1, "num_workers": 0, "epoch_length": 1, "augment": False,
+            "transform": toy_transform(0.4),
+            "loader": {"batch_size": 1, "num_workers": 0, "epoch_length": 1},
+            "augment": None,
         },
-        "model": {**TINY_MODEL, "score_threshold": 0.0},
+        "model": {**TINY_MODEL, "roi": {**TINY_MODEL["roi"], "score_threshold": 0.0}},
         "trainer": {
             "accelerator": "cpu", "devices": 1, "logger": False, "enable_progress_bar": False,
             "enable_model_summary": False, "num_sanity_val_steps": 0,

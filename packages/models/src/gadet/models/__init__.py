@@ -8,7 +8,9 @@ Where to start reading:
    pruned anchors in torch;
 2. :mod:`gadet.models.detector`: the detector in three lines (encoder, RPN, second stage) and
    its :class:`~gadet.models.detector.Detections`; then :mod:`~gadet.models.encoder`,
-   :mod:`~gadet.models.rpn` and :mod:`~gadet.models.second_stage`, one per stage;
+   :mod:`~gadet.models.rpn` and :mod:`~gadet.models.second_stage`, one per stage, each built
+   from its record of :mod:`gadet.models.settings` (every setting of the network and the loader,
+   with its one default);
 3. :mod:`gadet.models.data`: the same input in numpy for training
    (:class:`~gadet.models.data.FrameEncoder`), the shard stream and the data module;
 4. :mod:`gadet.models.lit` and :mod:`gadet.models.cli`: training, validation and the CLI;

@@ -1,9 +1,11 @@
 """The LightningCLI of the detector: fit, validate, test and predict (paper, section 5).
 
 Configured by stackable YAML files (``--config configs/data/x.yaml --config configs/model/y.yaml
-...``); ``--print_config`` prints the merged result. The data module's grid, classes, anchor sizes
-and ground settings are linked to the model at parse time, so they are written into the
-checkpoint's hyperparameters and cannot disagree.
+...``); ``--print_config`` prints the merged result. Each record of settings is a group
+(``--model.rpn.batch_size 128``; in YAML ``model: {rpn: {batch_size: 128}}``). The data module's
+input settings (its ``transform`` record: grid, classes, anchor sizes, ground model, ...) are
+linked to the model's at parse time, so they are written into the checkpoint's hyperparameters
+and cannot disagree.
 
 ``predict`` writes, per frame, through :class:`KittiPredictionWriter`:
 
@@ -23,8 +25,9 @@ A run given ``--ckpt_path`` (predict, validate, test, or a resumed fit) adopts f
 checkpoint every setting that shapes the network's input or the network itself
 (:data:`CHECKPOINT_DATA_SETTINGS`, :data:`CHECKPOINT_MODEL_SETTINGS`) where the command line
 and the ``--config`` files leave it out; one they give otherwise is an error naming both values
-(exit status 2). The model's other settings (thresholds, loss weights, ...) are taken from the
-checkpoint where not given, and given ones win.
+(exit status 2): ``--data.transform.grid.cell_size_m 0.1 contradicts the checkpoint's 0.2``.
+The model's other settings (thresholds, loss weights, ...) are taken from the checkpoint where
+not given, and given ones win.
 """
 
 from __future__ import annotations
@@ -42,7 +45,15 @@ from lightning.pytorch.callbacks import BasePredictionWriter
 from lightning.pytorch.cli import LightningCLI
 
 from gadet.models.detector import Detections
-from gadet.models.transform import LINKED_SETTINGS
+from gadet.models.settings import (
+    BackboneSettings,
+    OptimizerSettings,
+    RoiSettings,
+    RpnSettings,
+    flatten,
+    leaf_names,
+)
+from gadet.models.transform import TransformSettings
 
 __all__ = [
     "CHECKPOINT_DATA_SETTINGS",
@@ -61,25 +72,24 @@ __all__ = [
     "read_checkpoint_settings",
 ]
 
-# Data-module arguments that the model takes too (the input settings both hold); linked at
-# parse time.
-LINKED_DATA_ARGUMENTS = LINKED_SETTINGS
+# The input settings, which the data module and the model both take as ``transform``: linked
+# field by field from ``data.transform.<name>`` to ``model.transform.<name>`` at parse time
+# (jsonargparse links single arguments, not a whole group at parse time).
+LINKED_DATA_ARGUMENTS = tuple(f"transform.{name}" for name in leaf_names(TransformSettings))
 
-# Data settings that shape the network's input (grid, ranges, ground model and window, classes,
-# anchors): adopted from a checkpoint where not given, an error where given otherwise.
+# Data settings that shape the network's input (every input setting): adopted from a checkpoint
+# where not given, an error where given otherwise.
 CHECKPOINT_DATA_SETTINGS = LINKED_DATA_ARGUMENTS
-# Model settings that shape the network itself (its input channels and its weights): the same.
+# Model settings that shape the network itself (its weights): the same.
 CHECKPOINT_MODEL_SETTINGS = (
-    "n_slices",
-    "encoder_widths",
-    "encoder_convs_per_stage",
-    "feature_channels",
-    "feature_stride",
-    "crop_size",
-    "rpn_hidden",
-    "rpn_crop_channels",
-    "roi_hidden",
+    *(f"backbone.{name}" for name in leaf_names(BackboneSettings)),
+    "rpn.hidden",
+    "rpn.crop_channels",
+    "roi.hidden",
 )
+# The model's own records by argument name (to read a checkpoint's settings one by one).
+_MODEL_RECORDS = {"backbone": BackboneSettings, "rpn": RpnSettings, "roi": RoiSettings,
+                  "optimizer": OptimizerSettings}
 # Subcommands that take --ckpt_path.
 _CKPT_SUBCOMMANDS = ("fit", "validate", "test", "predict")
 
@@ -93,10 +103,12 @@ class CheckpointSettings:
     path : Path
         The checkpoint file.
     data : dict of str to value
-        The :data:`CHECKPOINT_DATA_SETTINGS` it records (from the model's hyperparameters, where
-        the CLI links them, else from the data module's).
+        The :data:`CHECKPOINT_DATA_SETTINGS` it records, by their names below ``data.``
+        (``transform.grid.cell_size_m``): from the model's hyperparameters, where the CLI links
+        them, else from the data module's.
     model : dict of str to value
-        Every other model hyperparameter it records.
+        Every other model setting it records, by its name below ``model.``
+        (``rpn.batch_size``, ``seed``).
     """
 
     path: Path
@@ -110,7 +122,8 @@ def read_checkpoint_settings(path: str | Path) -> CheckpointSettings:
     Raises
     ------
     ValueError
-        Naming the file, when it does not load or records no hyperparameters.
+        Naming the file, when it does not load, records no hyperparameters, or records them in
+        the flat form of before the settings records.
     """
     import torch
 
@@ -123,14 +136,21 @@ def read_checkpoint_settings(path: str | Path) -> CheckpointSettings:
     data_hp = dict(ckpt.get("datamodule_hyper_parameters") or {})
     if not model_hp and not data_hp:
         raise ValueError(f"checkpoint {path} records no hyperparameters (not written by gadet?)")
-    data = {}
-    for name in CHECKPOINT_DATA_SETTINGS:
-        if name in model_hp:
-            data[name] = model_hp[name]
-        elif name in data_hp:
-            data[name] = data_hp[name]
-    model = {k: v for k, v in model_hp.items()
-             if not k.startswith("_") and k not in CHECKPOINT_DATA_SETTINGS}
+    if "transform" not in model_hp and "cell_size_m" in {**data_hp, **model_hp}:
+        raise ValueError(f"checkpoint {path} records its settings as flat keywords, not as the "
+                         "settings records (model.transform, model.rpn, ...) this version reads")
+    transform = model_hp.get("transform", data_hp.get("transform"))
+    data = ({} if not isinstance(transform, Mapping)
+            else flatten(TransformSettings, transform, "transform."))
+    model: dict[str, Any] = {}
+    for name, value in model_hp.items():
+        if name.startswith("_") or name == "transform":
+            continue
+        record = _MODEL_RECORDS.get(name)
+        if record is not None and isinstance(value, Mapping):
+            model.update(flatten(record, value, f"{name}."))
+        else:
+            model[name] = value
     return CheckpointSettings(path=path, data=data, model=model)
 
 
@@ -149,7 +169,7 @@ def _canonical(value: Any) -> Any:
 
 def _effective(name: str, value: Any, classes: Sequence[str] | None) -> Any:
     """The part of a setting that shapes the network (anchor sizes: those of the classes)."""
-    if name == "anchor_sizes" and isinstance(value, Mapping) and classes is not None:
+    if name == "transform.anchor_sizes" and isinstance(value, Mapping) and classes is not None:
         return {c: value[c] for c in classes if c in value}
     return value
 
@@ -166,7 +186,8 @@ def checkpoint_contradictions(
     Parameters
     ----------
     config : Namespace or mapping
-        One subcommand's parsed config (``data.<name>`` and ``model.<name>`` keys).
+        One subcommand's parsed config (``data.<name>`` and ``model.<name>`` keys, names
+        dotted below the records: ``data.transform.grid.cell_size_m``).
     settings : CheckpointSettings
     given : sequence of str
         The command-line arguments, to say whether a value came from them or from a config file.
@@ -174,9 +195,10 @@ def checkpoint_contradictions(
     Returns
     -------
     list of str
-        For example ``--data.cell_size_m 0.1 contradicts the checkpoint's 0.2 (runs/x.ckpt)``.
+        For example ``--data.transform.grid.cell_size_m 0.1 contradicts the checkpoint's 0.2
+        (runs/x.ckpt)``.
     """
-    classes = settings.data.get("classes")
+    classes = settings.data.get("transform.classes")
     lines = []
     wanted = [("data", n, settings.data) for n in CHECKPOINT_DATA_SETTINGS]
     wanted += [("model", n, settings.model) for n in CHECKPOINT_MODEL_SETTINGS]
@@ -347,7 +369,7 @@ class KittiPredictionWriter(BasePredictionWriter):
         from gadet.datasets.kitti.calib import read_calib, write_calib
         from gadet.datasets.kitti.labels import write_label
 
-        names = list(pl_module.hparams.classes)
+        names = list(pl_module.classes)
         infos = tuple(getattr(batch, "info", ()) or ())
         if len(infos) != len(batch.frame_ids):
             infos = (None,) * len(batch.frame_ids)

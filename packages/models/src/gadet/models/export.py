@@ -34,7 +34,7 @@ from torch import nn
 
 from gadet.models import ops
 from gadet.models.detector import Detections, TwoStageDetector
-from gadet.models.transform import GroundAwareTransform, TransformSettings
+from gadet.models.transform import GroundAwareTransform
 
 __all__ = [
     "DetectorGraph",
@@ -98,17 +98,16 @@ class DetectorGraph(nn.Module):
 
     @classmethod
     def from_lightning(cls, model, *, seed: int | None = None, **changes) -> DetectorGraph:
-        """The graph of a :class:`~gadet.models.lit.GroundAwareDetector`, from its hparams.
+        """The graph of a :class:`~gadet.models.lit.GroundAwareDetector`: its input settings
+        (``model.transform_settings``, the data's) and its network.
 
         ``changes`` are :class:`~gadet.models.transform.TransformSettings` fields to change
         (``window_m``, ``min_points`` and ``prune`` name ``ground_window_m``,
-        ``anchor_min_points`` and ``anchor_prune``); the fields the hparams do not hold (the
-        slice range, the RANSAC settings) take the settings' defaults, as the data pipeline's.
-        ``seed`` (default: the hparams') seeds the plane's hypothesis draws.
+        ``anchor_min_points`` and ``anchor_prune``). ``seed`` (default: the model's) seeds the
+        plane's hypothesis draws.
         """
-        hp = model.hparams
-        settings = TransformSettings.from_plain(hp).replace(**changes)
-        seed = int(hp.get("seed", 0)) if seed is None else int(seed)
+        settings = model.transform_settings.replace(**changes)
+        seed = int(model.hparams.get("seed", 0)) if seed is None else int(seed)
         return cls(GroundAwareTransform(settings, seed=seed), model.model)
 
     # -- 1 to 3. the input transform (its stages: self.transform.ground_heights, ...) ---------
@@ -125,7 +124,7 @@ class DetectorGraph(nn.Module):
         rpn = det.rpn
         geometry = {"origin_xy_m": det.origin_xy_m, "cell_size_m": det.feature_cell_m}
         # the unpruned anchors, padded with pre_n empty slots (a fixed top-k size)
-        pre_n = rpn.pre_nms_top_n[1]
+        pre_n = rpn.settings.pre_nms_top_n[1]
         fmap = rpn.bottleneck(features).contiguous(memory_format=torch.channels_last)
         idx = torch.nonzero(keep).flatten()
         anchors_aa = ops.boxes_to_axis_aligned(anchors[idx])

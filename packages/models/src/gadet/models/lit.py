@@ -1,11 +1,13 @@
 """The ground-aware detector as a LightningModule (paper, sections 3.2 to 3.4 and 5).
 
-Its ``__init__`` arguments are the model part of the LightningCLI config schema. They are all
-plain types (str, int, float, lists and dicts of them), so that ``save_hyperparameters`` writes a
-checkpoint that loads with ``torch.load(weights_only=True)``. The grid, the classes, the anchor
-sizes and the ground settings come from the data module (the CLI links them at parse time, so they
-reach the saved hyperparameters); the export graph (:mod:`gadet.models.export`) rebuilds the
-whole encoding from them.
+Its ``__init__`` arguments are the model part of the LightningCLI config schema: one frozen
+record per part of the network (:mod:`gadet.models.settings`). Its hyperparameters hold them as
+plain values (nested dicts of str, int, float and lists), so that ``save_hyperparameters``
+writes a checkpoint that loads with ``torch.load(weights_only=True)``, and
+``load_from_checkpoint`` rebuilds the records of them. The input settings (grid, classes, anchor
+sizes, ground model: the ``transform`` record) come from the data module (the CLI links them at
+parse time, so they reach the saved hyperparameters); the export graph
+(:mod:`gadet.models.export`) rebuilds the whole encoding from them.
 
 Training: Adam with a step decay (the paper: x0.8 every 30k steps), each loss term logged as
 ``train/<term>``. Mini-batch sampling draws from a ``torch.Generator`` seeded by
@@ -29,7 +31,7 @@ BEV IoU >= 0.5) and, at the end of each validation, AP with the protocol of the 
 from __future__ import annotations
 
 import math
-from typing import Any, Literal
+from typing import Any
 
 import lightning as L
 import numpy as np
@@ -41,71 +43,45 @@ from gadet.models.detector import Detections, TwoStageDetector
 from gadet.models.encoder import BevEncoder
 from gadet.models.rpn import RegionProposalNetwork
 from gadet.models.second_stage import RoiHeads
-from gadet.models.transform import DEFAULT_PLAIN, TransformSettings
+from gadet.models.settings import (
+    BackboneSettings,
+    OptimizerSettings,
+    RoiSettings,
+    RpnSettings,
+    from_plain,
+    to_plain,
+)
+from gadet.models.transform import TransformSettings
 
 __all__ = ["GroundAwareDetector", "validation_metrics"]
-
-_D = DEFAULT_PLAIN  # the one default of each input setting
 # The KITTI image size of a frame that carries none (width, height), pixels.
 _KITTI_IMAGE_SIZE = (1242, 375)
 # Logged metric names of the evaluators' metric keys (the rest keep theirs).
 _METRIC_NAMES = {"2d": "bbox"}
 
 
-def _plain(value: Any) -> Any:
-    """A copy made only of dict, list, str, int, float, bool and None."""
-    if isinstance(value, dict):
-        return {str(k): _plain(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_plain(v) for v in value]
-    if isinstance(value, (np.generic,)):
-        return value.item()
-    return value
-
-
 class GroundAwareDetector(L.LightningModule):
     """Two-stage ground-aware 3D detector on BEV features.
 
-    The settings from ``classes`` to ``n_slices`` are those of
-    :class:`~gadet.models.transform.TransformSettings` (:attr:`transform_settings`), with its
-    defaults.
+    Its arguments are one record per part of the network, each a group of the CLI
+    (``--model.rpn.batch_size 128``): a stage reads its own record, and each setting has its
+    one default (:mod:`gadet.models.settings`). Each may also come as its plain form (a
+    mapping of its fields), as a checkpoint's hyperparameters hold it.
 
     Parameters
     ----------
-    classes : list of str
-        Trained classes, in class-index order (linked from the data module).
-    anchor_sizes : dict of str to [l, w, h]
-        Anchor size per class, metres (linked).
-    x_range_m, y_range_m, z_range_m : [min, max]
-        Region of interest in the lidar frame, metres (linked).
-    cell_size_m : float
-        BEV cell edge, metres: 0.2 on CPU, 0.1 as in the paper (linked).
-    ground : {"surface", "plane"}
-        The ground model of the data (linked); recorded for the export graph.
-    ground_window_m, ground_tolerance_m, anchor_stride_m, anchor_min_points :
-        Ground surface window, ground tolerance, anchor spacing and pruning threshold (linked;
-        used by the export).
-    anchor_prune : {"all", "non_ground"}
-        Which points the pruning counts (linked; used by the export).
-    n_slices : int
-        BEV height slices; the input has ``n_slices + 1`` channels.
-    encoder_widths, encoder_convs_per_stage, feature_channels, feature_stride :
-        :class:`~gadet.models.encoder.BevEncoder` settings.
-    crop_size : int
-        S of the S x S crops of both stages.
-    rpn_hidden, rpn_positive_iou, rpn_negative_iou, rpn_batch_size, rpn_positive_fraction,
-    rpn_pre_nms_top_n, rpn_post_nms_top_n, rpn_nms_iou, rpn_regression_weight, rpn_crop_channels :
-        :class:`~gadet.models.rpn.RegionProposalNetwork` settings ([train, test] pairs for the
-        top-n values).
-    roi_hidden, roi_foreground_iou, roi_background_iou, roi_batch_size, roi_positive_fraction,
-    roi_regression_weight, yaw_loss_weight, direction_loss_weight, score_threshold, nms_iou,
-    detections_per_frame :
-        :class:`~gadet.models.second_stage.RoiHeads` settings.
-    learning_rate, weight_decay : float
-        Adam settings.
-    lr_decay_steps, lr_decay_gamma : int, float
-        Step decay: the learning rate is multiplied by ``lr_decay_gamma`` every
-        ``lr_decay_steps`` optimizer steps.
+    transform : TransformSettings
+        The network's input: grid, classes and anchor sizes, ground model, anchors and height
+        slices (``n_slices + 1`` input channels). Linked from the data module by the CLI; the
+        export graph (:mod:`gadet.models.export`) rebuilds the whole encoding from it.
+    backbone : BackboneSettings
+        The BEV encoder and the crop size of both stages.
+    rpn : RpnSettings
+        Stage 1.
+    roi : RoiSettings
+        Stage 2.
+    optimizer : OptimizerSettings
+        Adam and its step decay.
     seed : int
         Root of the mini-batch sampling randomness.
     """
@@ -113,120 +89,52 @@ class GroundAwareDetector(L.LightningModule):
     def __init__(
         self,
         *,
-        classes: list[str] = _D["classes"],  # copied, never changed
-        anchor_sizes: dict[str, list[float]] = _D["anchor_sizes"],
-        x_range_m: list[float] = _D["x_range_m"],
-        y_range_m: list[float] = _D["y_range_m"],
-        z_range_m: list[float] = _D["z_range_m"],
-        cell_size_m: float = _D["cell_size_m"],
-        ground: Literal["surface", "plane"] = _D["ground"],
-        ground_window_m: float = _D["ground_window_m"],
-        ground_tolerance_m: float = _D["ground_tolerance_m"],
-        anchor_stride_m: float = _D["anchor_stride_m"],
-        anchor_min_points: int = _D["anchor_min_points"],
-        anchor_prune: Literal["all", "non_ground"] = _D["anchor_prune"],
-        n_slices: int = _D["n_slices"],
-        encoder_widths: list[int] = [32, 64, 128, 256],  # noqa: B006
-        encoder_convs_per_stage: int = 2,
-        feature_channels: int = 32,
-        feature_stride: int = 2,
-        crop_size: int = 7,
-        rpn_hidden: list[int] = [256, 256],  # noqa: B006
-        rpn_positive_iou: float = 0.5,
-        rpn_negative_iou: float = 0.3,
-        rpn_batch_size: int = 512,
-        rpn_positive_fraction: float = 0.5,
-        rpn_pre_nms_top_n: list[int] = [4096, 2048],  # noqa: B006
-        rpn_post_nms_top_n: list[int] = [1024, 300],  # noqa: B006
-        rpn_nms_iou: float = 0.8,
-        rpn_regression_weight: float = 2.0,
-        rpn_crop_channels: int | None = None,
-        roi_hidden: list[int] = [256, 256],  # noqa: B006
-        roi_foreground_iou: float = 0.6,
-        roi_background_iou: float = 0.45,
-        roi_batch_size: int = 256,
-        roi_positive_fraction: float = 0.5,
-        roi_regression_weight: float = 2.0,
-        yaw_loss_weight: float = 1.0,
-        direction_loss_weight: float = 0.5,
-        score_threshold: float = 0.1,
-        nms_iou: float = 0.1,
-        detections_per_frame: int = 100,
-        learning_rate: float = 1e-4,
-        weight_decay: float = 0.0,
-        lr_decay_steps: int = 30000,
-        lr_decay_gamma: float = 0.8,
+        # frozen records: one shared default instance is safe
+        transform: TransformSettings = TransformSettings(),  # noqa: B008
+        backbone: BackboneSettings = BackboneSettings(),  # noqa: B008
+        rpn: RpnSettings = RpnSettings(),  # noqa: B008
+        roi: RoiSettings = RoiSettings(),  # noqa: B008
+        optimizer: OptimizerSettings = OptimizerSettings(),  # noqa: B008
         seed: int = 0,
     ) -> None:
         super().__init__()
-        classes = list(classes)
-        missing = [c for c in classes if c not in anchor_sizes]
-        if not classes or missing:
-            raise ValueError(
-                f"GroundAwareDetector: need >= 1 class, each with anchor_sizes; classes {classes}, "
-                f"anchor_sizes keys {sorted(anchor_sizes)}"
-            )
-        for name, pair in (
-            ("x_range_m", x_range_m),
-            ("y_range_m", y_range_m),
-            ("z_range_m", z_range_m),
-            ("rpn_pre_nms_top_n", rpn_pre_nms_top_n),
-            ("rpn_post_nms_top_n", rpn_post_nms_top_n),
-        ):
-            if len(pair) != 2:
-                raise ValueError(f"GroundAwareDetector: {name} must have 2 entries, got {pair}")
+        try:
+            transform = from_plain(TransformSettings, transform)
+            backbone = from_plain(BackboneSettings, backbone)
+            rpn = from_plain(RpnSettings, rpn)
+            roi = from_plain(RoiSettings, roi)
+            optimizer = from_plain(OptimizerSettings, optimizer)
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"GroundAwareDetector: {err}") from None
         self.save_hyperparameters()
         # hparams hold only plain types (checkpoints load with weights_only=True)
         for key in list(self.hparams):
-            self.hparams[key] = _plain(self.hparams[key])
-        self.classes = classes
+            self.hparams[key] = to_plain(self.hparams[key])
+        self.transform_settings = transform
+        self.optimizer_settings = optimizer
+        self.classes = list(transform.classes)
+        grid = transform.grid
         self.model = TwoStageDetector(
             BevEncoder(
-                n_slices + 1,
-                widths=tuple(encoder_widths),
-                convs_per_stage=encoder_convs_per_stage,
-                out_channels=feature_channels,
-                out_stride=feature_stride,
+                transform.n_channels,
+                widths=backbone.widths,
+                convs_per_stage=backbone.convs_per_stage,
+                out_channels=backbone.feature_channels,
+                out_stride=backbone.feature_stride,
             ),
             RegionProposalNetwork(
-                in_channels=feature_channels,
-                crop_size=crop_size,
-                hidden=tuple(rpn_hidden),
-                positive_iou=rpn_positive_iou,
-                negative_iou=rpn_negative_iou,
-                batch_size_per_frame=rpn_batch_size,
-                positive_fraction=rpn_positive_fraction,
-                pre_nms_top_n=tuple(rpn_pre_nms_top_n),
-                post_nms_top_n=tuple(rpn_post_nms_top_n),
-                nms_iou=rpn_nms_iou,
-                regression_weight=rpn_regression_weight,
-                crop_channels=rpn_crop_channels,
+                rpn, in_channels=backbone.feature_channels, crop_size=backbone.crop_size
             ),
             RoiHeads(
-                num_classes=len(classes),
-                in_channels=feature_channels,
-                crop_size=crop_size,
-                hidden=tuple(roi_hidden),
-                foreground_iou=roi_foreground_iou,
-                background_iou=roi_background_iou,
-                batch_size_per_frame=roi_batch_size,
-                positive_fraction=roi_positive_fraction,
-                regression_weight=roi_regression_weight,
-                yaw_loss_weight=yaw_loss_weight,
-                direction_loss_weight=direction_loss_weight,
-                score_threshold=score_threshold,
-                nms_iou=nms_iou,
-                detections_per_frame=detections_per_frame,
+                roi,
+                num_classes=len(transform.classes),
+                in_channels=backbone.feature_channels,
+                crop_size=backbone.crop_size,
             ),
-            origin_xy_m=(x_range_m[0], y_range_m[0]),
-            cell_size_m=cell_size_m,
+            origin_xy_m=(grid.x_min_m, grid.y_min_m),
+            cell_size_m=grid.cell_size_m,
         )
         self._val_records: list[dict[str, np.ndarray]] = []
-
-    @property
-    def transform_settings(self) -> TransformSettings:
-        """The input settings its hyperparameters record (the rest take the defaults)."""
-        return TransformSettings.from_plain(self.hparams)
 
     # -- helpers --------------------------------------------------------------------------------
 
@@ -327,12 +235,12 @@ class GroundAwareDetector(L.LightningModule):
     # -- optimisation ---------------------------------------------------------------------------
 
     def configure_optimizers(self):
-        hp = self.hparams
+        opt = self.optimizer_settings
         optimizer = torch.optim.Adam(
-            self.parameters(), lr=hp.learning_rate, weight_decay=hp.weight_decay
+            self.parameters(), lr=opt.learning_rate, weight_decay=opt.weight_decay
         )
         scheduler = torch.optim.lr_scheduler.StepLR(
-            optimizer, step_size=hp.lr_decay_steps, gamma=hp.lr_decay_gamma
+            optimizer, step_size=opt.lr_decay_steps, gamma=opt.lr_decay_gamma
         )
         return {
             "optimizer": optimizer,
@@ -343,7 +251,7 @@ class GroundAwareDetector(L.LightningModule):
         # plain dicts only, so that torch.load(weights_only=True) reads the checkpoint
         for key in ("hyper_parameters", "datamodule_hyper_parameters"):
             if key in checkpoint:
-                checkpoint[key] = _plain(dict(checkpoint[key]))
+                checkpoint[key] = to_plain(dict(checkpoint[key]))
 
 
 def validation_metrics(metrics) -> dict[str, float]:

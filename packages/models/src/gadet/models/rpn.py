@@ -28,6 +28,7 @@ from torch import nn
 
 from gadet.models import ops
 from gadet.models.batch import Anchors
+from gadet.models.settings import RpnSettings
 
 #: Anchors scored at once from which the crops are split across the intra-op threads.
 _PARALLEL_CROPS = 2048
@@ -151,69 +152,37 @@ class RegionProposalNetwork(nn.Module):
 
     Parameters
     ----------
+    settings : RpnSettings
+        Its layers, targets, sampling, proposal counts, NMS and loss weight.
     in_channels : int
         ``C`` of the feature map.
     crop_size : int
-        ``S`` (7 in the paper).
-    hidden : tuple of int
-        Widths of the fully connected layers.
-    positive_iou, negative_iou : float
-        BEV IoU thresholds of the anchor targets (0.5 and 0.3).
-    batch_size_per_frame, positive_fraction : int, float
-        The sampled mini-batch.
-    pre_nms_top_n, post_nms_top_n : (train, test) pairs of int
-        Top-scoring anchors kept before NMS, and proposals kept after it (300 at test time as in
-        the paper; more in training, 1024 by default).
-    nms_iou : float
-        The BEV NMS threshold of the proposals (AVOD: 0.8).
-    regression_weight : float
-        Weight of the offset loss against the objectness loss.
+        ``S`` (7 in the paper; the backbone's, shared with stage 2).
     chunk_size : int
-        Anchors cropped and scored at a time (bounds memory).
-    crop_channels : int, optional
-        When set, a 1x1 convolution first reduces the feature map to this many channels for the
-        RPN's crops (AVOD's RPN bottleneck); the crop cost is linear in it. None crops all ``C``.
+        Anchors cropped and scored at a time: bounds memory, changes no result.
     """
 
     def __init__(
         self,
+        settings: RpnSettings | None = None,
         *,
         in_channels: int = 32,
         crop_size: int = 7,
-        hidden: tuple[int, ...] = (256, 256),
-        positive_iou: float = 0.5,
-        negative_iou: float = 0.3,
-        batch_size_per_frame: int = 512,
-        positive_fraction: float = 0.5,
-        pre_nms_top_n: tuple[int, int] = (4096, 2048),
-        post_nms_top_n: tuple[int, int] = (1024, 300),
-        nms_iou: float = 0.8,
-        regression_weight: float = 2.0,
         chunk_size: int = 16384,
-        crop_channels: int | None = None,
     ) -> None:
         super().__init__()
-        if not 0 <= negative_iou <= positive_iou <= 1:
-            raise ValueError(
-                f"RegionProposalNetwork: need 0 <= negative_iou <= positive_iou <= 1, got "
-                f"{negative_iou}, {positive_iou}"
-            )
+        st = RpnSettings() if settings is None else settings
+        self.settings = st
         self.crop_size = crop_size
-        self.positive_iou = positive_iou
-        self.negative_iou = negative_iou
-        self.batch_size_per_frame = batch_size_per_frame
-        self.positive_fraction = positive_fraction
-        self.pre_nms_top_n = tuple(pre_nms_top_n)
-        self.post_nms_top_n = tuple(post_nms_top_n)
-        self.nms_iou = nms_iou
-        self.regression_weight = regression_weight
         self.chunk_size = chunk_size
         self.bottleneck = (
-            nn.Identity() if crop_channels is None else nn.Conv2d(in_channels, crop_channels, 1)
+            nn.Identity()
+            if st.crop_channels is None
+            else nn.Conv2d(in_channels, st.crop_channels, 1)
         )
-        c = in_channels if crop_channels is None else crop_channels
-        self.trunk = mlp(crop_size * crop_size * c, hidden)
-        width = hidden[-1] if hidden else crop_size * crop_size * c
+        c = in_channels if st.crop_channels is None else st.crop_channels
+        self.trunk = mlp(crop_size * crop_size * c, st.hidden)
+        width = st.hidden[-1] if st.hidden else crop_size * crop_size * c
         self.objectness = nn.Linear(width, 1)
         self.offsets = nn.Linear(width, 6)
         nn.init.normal_(self.offsets.weight, std=0.001)
@@ -279,12 +248,13 @@ class RegionProposalNetwork(nn.Module):
         valid : BoolTensor of shape (K,)
             Anchors that may be proposed (the unpruned ones).
         """
-        pre_n = self.pre_nms_top_n[0 if training else 1]
-        post_n = self.post_nms_top_n[0 if training else 1]
+        st = self.settings
+        pre_n = st.pre_nms_top_n[0 if training else 1]
+        post_n = st.post_nms_top_n[0 if training else 1]
         masked = torch.where(valid, logits, torch.full_like(logits, float("-inf")))
         top_logits, top_idx = torch.topk(masked, min(pre_n, masked.shape[0]))
         boxes = ops.decode_axis_aligned(deltas[top_idx], anchors_aa[top_idx])
-        keep = ops.greedy_nms_from_iou(ops.iou_axis_aligned_bev(boxes, boxes), self.nms_iou)
+        keep = ops.greedy_nms_from_iou(ops.iou_axis_aligned_bev(boxes, boxes), st.nms_iou)
         keep = keep & torch.isfinite(top_logits)
         # kept boxes first, by score (topk sorted them), then the rest
         order = torch.argsort((~keep).to(torch.int8), stable=True)[: min(post_n, keep.shape[0])]
@@ -328,6 +298,7 @@ class RegionProposalNetwork(nn.Module):
             ``rpn_objectness`` and ``rpn_offsets`` in training, empty otherwise.
         """
         training = self.training
+        st = self.settings
         if training and (gt_boxes is None or gt_classes is None):
             raise ValueError("RegionProposalNetwork: training needs gt_boxes and gt_classes")
         geometry = {"origin_xy_m": origin_xy_m, "cell_size_m": cell_size_m}
@@ -357,12 +328,12 @@ class RegionProposalNetwork(nn.Module):
             gt_aa = ops.boxes_to_axis_aligned(gt_b)
             iou = ops.iou_axis_aligned_bev(anchors_aa, gt_aa)
             labels, matched = match_labels(
-                iou, ~real[keep_gt], positive_iou=self.positive_iou, negative_iou=self.negative_iou
+                iou, ~real[keep_gt], positive_iou=st.positive_iou, negative_iou=st.negative_iou
             )
             pos, neg = sample_labels(
                 labels,
-                batch_size=self.batch_size_per_frame,
-                positive_fraction=self.positive_fraction,
+                batch_size=st.batch_size,
+                positive_fraction=st.positive_fraction,
                 generator=generator,
             )
             sampled = torch.cat([pos, neg])
@@ -390,5 +361,5 @@ class RegionProposalNetwork(nn.Module):
         )
         return proposals, {
             "rpn_objectness": loss_obj,
-            "rpn_offsets": self.regression_weight * loss_reg,
+            "rpn_offsets": st.regression_weight * loss_reg,
         }

@@ -25,6 +25,7 @@ from torch import nn
 
 from gadet.models import ops
 from gadet.models.rpn import Proposals, match_labels, mlp, sample_labels
+from gadet.models.settings import RoiSettings
 
 
 class RoiHeads(nn.Module):
@@ -32,66 +33,31 @@ class RoiHeads(nn.Module):
 
     Parameters
     ----------
+    settings : RoiSettings
+        Its layers, targets, sampling, loss weights, score threshold and NMS.
     num_classes : int
         ``n``, without the background.
     in_channels, crop_size : int
-        ``C`` of the feature map and the crop size S.
-    hidden : tuple of int
-        Widths of the fully connected layers.
-    foreground_iou, background_iou : float
-        BEV IoU thresholds of the proposal targets.
-    batch_size_per_frame, positive_fraction : int, float
-        The sampled mini-batch.
-    regression_weight, yaw_loss_weight, direction_loss_weight : float
-        Weights of the centre-and-size smooth L1, the (cos, sin) L1 and the direction
-        cross-entropy against the classification loss.
-    score_threshold : float
-        Detections below this class probability are dropped.
-    nms_iou : float
-        Rotated BEV NMS threshold, per class.
-    pre_nms_top_n : int
-        Candidates (proposal, class) entering NMS, by score.
-    detections_per_frame : int
-        At most this many detections per frame.
+        ``C`` of the feature map and the crop size S (the backbone's, shared with stage 1).
     """
 
     def __init__(
         self,
+        settings: RoiSettings | None = None,
         *,
         num_classes: int,
         in_channels: int = 32,
         crop_size: int = 7,
-        hidden: tuple[int, ...] = (256, 256),
-        foreground_iou: float = 0.6,
-        background_iou: float = 0.45,
-        batch_size_per_frame: int = 256,
-        positive_fraction: float = 0.5,
-        regression_weight: float = 2.0,
-        yaw_loss_weight: float = 1.0,
-        direction_loss_weight: float = 0.5,
-        score_threshold: float = 0.1,
-        nms_iou: float = 0.1,
-        pre_nms_top_n: int = 100,
-        detections_per_frame: int = 100,
     ) -> None:
         super().__init__()
         if num_classes < 1:
             raise ValueError(f"RoiHeads: num_classes must be >= 1, got {num_classes}")
+        st = RoiSettings() if settings is None else settings
+        self.settings = st
         self.num_classes = num_classes
         self.crop_size = crop_size
-        self.foreground_iou = foreground_iou
-        self.background_iou = background_iou
-        self.batch_size_per_frame = batch_size_per_frame
-        self.positive_fraction = positive_fraction
-        self.regression_weight = regression_weight
-        self.yaw_loss_weight = yaw_loss_weight
-        self.direction_loss_weight = direction_loss_weight
-        self.score_threshold = score_threshold
-        self.nms_iou = nms_iou
-        self.pre_nms_top_n = pre_nms_top_n
-        self.detections_per_frame = detections_per_frame
-        self.trunk = mlp(crop_size * crop_size * in_channels, hidden)
-        width = hidden[-1] if hidden else crop_size * crop_size * in_channels
+        self.trunk = mlp(crop_size * crop_size * in_channels, st.hidden)
+        width = st.hidden[-1] if st.hidden else crop_size * crop_size * in_channels
         self.classifier = nn.Linear(width, num_classes + 1)
         self.regressor = nn.Linear(width, 8)
         self.direction = nn.Linear(width, 2)
@@ -136,6 +102,7 @@ class RoiHeads(nn.Module):
         keep : BoolTensor of shape (D,)
             Real detections come first, by score; False marks empty slots.
         """
+        st = self.settings
         p = proposals_aa.shape[0]
         n = self.num_classes
         boxes = ops.decode_boxes(deltas, direction_logits, proposals_aa)  # (P, 7)
@@ -143,21 +110,21 @@ class RoiHeads(nn.Module):
         # (P, n) -> (P * n,): one candidate per proposal and class
         scores = probs.reshape(-1)
         labels = torch.arange(n, device=probs.device).repeat(p)
-        cand_ok = (scores > self.score_threshold) & valid.repeat_interleave(n)
+        cand_ok = (scores > st.score_threshold) & valid.repeat_interleave(n)
         if torch.compiler.is_exporting():
             masked = torch.where(cand_ok, scores, torch.full_like(scores, float("-inf")))
-            top_scores, top_idx = torch.topk(masked, min(self.pre_nms_top_n, masked.shape[0]))
+            top_scores, top_idx = torch.topk(masked, min(st.pre_nms_top_n, masked.shape[0]))
         else:  # the same candidates, without computing the empty slots
             ok_idx = torch.nonzero(cand_ok).flatten()
-            top_scores, top = torch.topk(scores[ok_idx], min(self.pre_nms_top_n, ok_idx.shape[0]))
+            top_scores, top = torch.topk(scores[ok_idx], min(st.pre_nms_top_n, ok_idx.shape[0]))
             top_idx = ok_idx[top]
         top_boxes = boxes[top_idx // n]
         top_labels = labels[top_idx]
         iou = ops.iou_bev_rotated(top_boxes, top_boxes)
         iou = torch.where(top_labels[:, None] == top_labels[None, :], iou, torch.zeros_like(iou))
-        keep = ops.greedy_nms_from_iou(iou, self.nms_iou) & torch.isfinite(top_scores)
+        keep = ops.greedy_nms_from_iou(iou, st.nms_iou) & torch.isfinite(top_scores)
         order = torch.argsort((~keep).to(torch.int8), stable=True)
-        order = order[: min(self.detections_per_frame, order.shape[0])]
+        order = order[: min(st.detections_per_frame, order.shape[0])]
         return top_boxes[order], top_scores[order], top_labels[order], keep[order]
 
     def forward(
@@ -189,6 +156,7 @@ class RoiHeads(nn.Module):
         losses : dict
             ``roi_class``, ``roi_box``, ``roi_yaw``, ``roi_direction`` in training.
         """
+        st = self.settings
         geometry = {"origin_xy_m": origin_xy_m, "cell_size_m": cell_size_m}
         if not self.training:
             detections = []
@@ -219,14 +187,14 @@ class RoiHeads(nn.Module):
             labels, matched = match_labels(
                 iou,
                 gt_cls < 0,
-                positive_iou=self.foreground_iou,
-                negative_iou=self.background_iou,
+                positive_iou=st.foreground_iou,
+                negative_iou=st.background_iou,
                 best_match_positive=False,
             )
             pos, neg = sample_labels(
                 labels,
-                batch_size=self.batch_size_per_frame,
-                positive_fraction=self.positive_fraction,
+                batch_size=st.batch_size,
+                positive_fraction=st.positive_fraction,
                 generator=generator,
             )
             sampled = torch.cat([pos, neg])
@@ -256,7 +224,7 @@ class RoiHeads(nn.Module):
             loss_box = loss_yaw = loss_dir = zero
         return [], {
             "roi_class": loss_cls,
-            "roi_box": self.regression_weight * loss_box,
-            "roi_yaw": self.yaw_loss_weight * loss_yaw,
-            "roi_direction": self.direction_loss_weight * loss_dir,
+            "roi_box": st.regression_weight * loss_box,
+            "roi_yaw": st.yaw_loss_weight * loss_yaw,
+            "roi_direction": st.direction_loss_weight * loss_dir,
         }

@@ -3,22 +3,22 @@
 :class:`TransformSettings` is the one record of every setting that shapes the detector's input:
 the BEV grid, the ground model and its window and tolerance, the classes and their anchor sizes,
 the anchor lattice and its pruning, the height slices and the RANSAC plane's settings. Each has
-its one default here. The data module (:class:`gadet.models.data.ShardDataModule`), the
-LightningModule's hyperparameters (:class:`gadet.models.lit.GroundAwareDetector`) and the CLI's
-links take their defaults from it, the numpy encoder of training
-(:class:`gadet.models.data.FrameEncoder`) and the torch transform of the exported graph
-(:class:`GroundAwareTransform`) are built from it, so the two cannot disagree.
+its one default here. The data module (:class:`gadet.models.data.ShardDataModule`) and the
+LightningModule (:class:`gadet.models.lit.GroundAwareDetector`) both take it as their
+``transform`` argument, which the CLI links from the data to the model field by field; the numpy
+encoder of training (:class:`gadet.models.data.FrameEncoder`) and the torch transform of the
+exported graph (:class:`GroundAwareTransform`) are built from it, so the two cannot disagree.
 
-The CLI and the checkpoints hold the settings as plain values (:meth:`TransformSettings.plain`,
-:meth:`TransformSettings.from_plain`): lists and numbers, so that a checkpoint loads with
-``torch.load(weights_only=True)``.
+The CLI and the checkpoints hold it as plain values (:func:`gadet.models.settings.to_plain`,
+:func:`gadet.models.settings.from_plain`): the grid as a dict, lists and numbers, so that a
+checkpoint loads with ``torch.load(weights_only=True)``.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, replace
 from typing import Any, Literal
 
 import numpy as np
@@ -40,12 +40,9 @@ from gadet.models.twins import (
 )
 
 __all__ = [
-    "DEFAULT_PLAIN",
     "FALLBACK_GROUND_Z_M",
     "GroundAwareTransform",
     "KITTI_ANCHOR_SIZES",
-    "LINKED_SETTINGS",
-    "PLAIN_NAMES",
     "TransformSettings",
 ]
 
@@ -71,7 +68,8 @@ class TransformSettings:
     ----------
     grid : BevGrid
         The region of interest and the BEV resolution (100 x 60 x 6 m at 0.2 m, the CPU
-        resolution; the paper's is 0.1 m).
+        resolution; the paper's is 0.1 m). A record in the record: the CLI's
+        ``--data.transform.grid.cell_size_m``.
     classes : tuple of str
         The trained classes, in class-index order (KITTI's three).
     anchor_sizes : mapping of str to (l, w, h)
@@ -173,50 +171,6 @@ class TransformSettings:
         """The anchor sizes of the trained classes, in class-index order."""
         return {c: self.anchor_sizes[c] for c in self.classes}
 
-    def plain(self) -> dict[str, Any]:
-        """The settings the CLI links and the checkpoints record, as plain values.
-
-        Keys are :data:`PLAIN_NAMES`: the grid as ``x_range_m``, ``y_range_m``, ``z_range_m``
-        (``[min, max]`` lists) and ``cell_size_m``; the others under their own names, sequences
-        as lists.
-        """
-        g = self.grid
-        return {
-            "classes": list(self.classes),
-            "anchor_sizes": {c: list(s) for c, s in self.anchor_sizes.items()},
-            "x_range_m": [g.x_min_m, g.x_max_m],
-            "y_range_m": [g.y_min_m, g.y_max_m],
-            "z_range_m": [g.z_min_m, g.z_max_m],
-            "cell_size_m": g.cell_size_m,
-            **{name: getattr(self, name) for name in _PLAIN_FIELDS},
-        }
-
-    @classmethod
-    def from_plain(cls, values: Mapping[str, Any], **overrides: Any) -> TransformSettings:
-        """The settings of plain values (:meth:`plain`'s keys; keys it does not know are left
-        out, missing ones take the defaults), then ``overrides`` (field names)."""
-        out: dict[str, Any] = {}
-        ranges = ("x_range_m", "y_range_m", "z_range_m")
-        for name in ranges:
-            pair = values.get(name)
-            if pair is not None and len(pair) != 2:
-                raise ValueError(f"{name} must be [min, max], got {pair}")
-        if any(values.get(k) is not None for k in (*ranges, "cell_size_m")):
-            d = _DEFAULT_GRID
-            x = values.get("x_range_m") or (d.x_min_m, d.x_max_m)
-            y = values.get("y_range_m") or (d.y_min_m, d.y_max_m)
-            z = values.get("z_range_m") or (d.z_min_m, d.z_max_m)
-            out["grid"] = BevGrid(
-                x_min_m=float(x[0]), x_max_m=float(x[1]), y_min_m=float(y[0]),
-                y_max_m=float(y[1]), z_min_m=float(z[0]), z_max_m=float(z[1]),
-                cell_size_m=float(values.get("cell_size_m", d.cell_size_m)),
-            )
-        for name in ("classes", "anchor_sizes", *_PLAIN_FIELDS):
-            if values.get(name) is not None:
-                out[name] = values[name]
-        out.update(overrides)
-        return cls(**out)
-
     def replace(self, **changes: Any) -> TransformSettings:
         """A copy with some fields changed (checked again).
 
@@ -239,31 +193,6 @@ class TransformSettings:
 
 _ALIASES = {"window_m": "ground_window_m", "min_points": "anchor_min_points",
             "prune": "anchor_prune"}
-
-
-def _plain_fields() -> tuple[str, ...]:
-    skip = {"grid", "classes", "anchor_sizes"}
-    return tuple(f.name for f in fields(TransformSettings) if f.name not in skip)
-
-
-_PLAIN_FIELDS = _plain_fields()
-_DEFAULT_GRID = TransformSettings.__dataclass_fields__["grid"].default
-
-#: The plain values of the defaults (:meth:`TransformSettings.plain`): the defaults of the data
-#: module's, the LightningModule's and the CLI's arguments.
-DEFAULT_PLAIN: Mapping[str, Any] = TransformSettings().plain()
-
-#: The keys of :meth:`TransformSettings.plain`.
-PLAIN_NAMES: tuple[str, ...] = tuple(DEFAULT_PLAIN)
-
-#: The settings that the data module and the LightningModule both take, linked by the CLI from
-#: ``data.<name>`` to ``model.<name>`` (the slices and the plane's settings are the data's own).
-LINKED_SETTINGS: tuple[str, ...] = (
-    "classes", "anchor_sizes", "x_range_m", "y_range_m", "z_range_m", "cell_size_m", "ground",
-    "ground_window_m", "ground_tolerance_m", "anchor_stride_m", "anchor_min_points",
-    "anchor_prune",
-)
-
 
 
 class GroundAwareTransform(nn.Module):

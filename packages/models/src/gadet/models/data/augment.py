@@ -26,7 +26,8 @@ class AugmentSettings:
     Attributes
     ----------
     gt_samples : mapping of str to int
-        GT-sampling quota per class (``{"Car": 15}``); empty for no GT sampling.
+        GT-sampling quota per class (default: Car 15, Pedestrian 10, Cyclist 10); empty for no
+        GT sampling.
     gt_min_points : int
         Database objects with fewer points are never pasted.
     gt_ground_gap_m : float
@@ -49,7 +50,9 @@ class AugmentSettings:
         Global scale factor drawn uniformly in this range.
     """
 
-    gt_samples: Mapping[str, int] = field(default_factory=dict)
+    gt_samples: Mapping[str, int] = field(
+        default_factory=lambda: {"Car": 15, "Pedestrian": 10, "Cyclist": 10}
+    )
     gt_min_points: int = 5
     gt_ground_gap_m: float = 1.0
     flip_p: float = 0.5

@@ -1,8 +1,8 @@
 """The Lightning data module over webdataset shards (docs/design.md, "Data flow" and "Scale").
 
-Its ``__init__`` arguments are the data part of the LightningCLI config schema (plain types only);
-nothing is read in ``__init__``: shard lists are expanded and the GT database is loaded in
-:meth:`ShardDataModule.setup`.
+Its ``__init__`` arguments are the data part of the LightningCLI config schema (frozen records,
+held in its hyperparameters as plain values); nothing is read in ``__init__``: shard lists are
+expanded and the GT database is loaded in :meth:`ShardDataModule.setup`.
 
 What the loader checks (every split): in :meth:`ShardDataModule.setup`, a shard list from a set
 with a manifest against that manifest (:func:`gadet.datasets.shards.verify.match_manifest`:
@@ -18,7 +18,6 @@ manifest lists but the spec misses is an error either way.
 
 from __future__ import annotations
 
-import math
 from typing import Literal
 
 import lightning as L
@@ -34,89 +33,44 @@ from gadet.models.data.stream import (
     make_epoch_loader,
     spec_names_shards,
 )
-from gadet.models.transform import DEFAULT_PLAIN, KITTI_ANCHOR_SIZES, TransformSettings
+from gadet.models.settings import LoaderSettings, from_plain, to_plain
+from gadet.models.transform import KITTI_ANCHOR_SIZES, TransformSettings
 
 __all__ = ["KITTI_ANCHOR_SIZES", "ShardDataModule"]
-
-_D = DEFAULT_PLAIN  # the one default of each input setting
 
 
 class ShardDataModule(L.LightningDataModule):
     """Batches of encoded frames from webdataset shards, for fit / validate / test / predict.
 
-    The settings from ``classes`` to ``anchor_prune`` make its
-    :class:`~gadet.models.transform.TransformSettings` (:attr:`transform_settings`), whose
-    defaults they take.
+    Its settings come as records, each a group of the CLI (``--data.loader.batch_size 1``): the
+    input's (shared with the model, which the CLI links to it), the loader's and the
+    augmentation's; each may also come as its plain form (a mapping of its fields).
 
     Parameters
     ----------
     train_shards, val_shards, test_shards, predict_shards : str or None
         Each a shard directory (every ``*.tar``), a glob, or a brace-expandable webdataset URL.
         Training resamples shards with replacement; the other splits read each shard once.
-    classes : list of str
-        The trained classes, in class-index order.
-    anchor_sizes : dict of str to [l, w, h]
-        Anchor size per class, metres (default: KITTI means).
-    x_range_m, y_range_m, z_range_m : [min, max]
-        The region of interest in the lidar frame, metres.
-    cell_size_m : float
-        BEV resolution: 0.2 m on CPU, 0.1 m as in the paper.
-    ground : {"surface", "plane"}
-        The ground model (the paper's ablation switch).
-    ground_window_m : float
-        Min-filter window of the ground surface, metres.
-    ground_tolerance_m : float
-        Points at most this far above the ground model are ground (``anchor_prune``).
-    anchor_stride_m : float
-        Anchor lattice spacing, metres.
-    anchor_min_points : int
-        An anchor is kept when its footprint holds at least this many points.
-    anchor_prune : {"all", "non_ground"}
-        Which points the pruning counts: all of them (AVOD), or only those the ground model
-        calls non-ground (an anchor over bare road holds no object, and the RPN sees fewer
-        anchors).
-    batch_size : int
-        Frames per batch.
-    num_workers : int
-        DataLoader worker processes per rank (decode, augment and encode run in them).
-    epoch_length : int
-        Training batches per rank per epoch (``with_epoch``; equal on every rank).
-    shuffle_buffer : int
-        Training sample shuffle buffer.
-    augment : bool
-        Augment training frames (GT sampling when ``gt_database`` is set, flip, rotation, scale).
+    transform : TransformSettings
+        The encoding: grid, classes, anchor sizes, ground model, anchors and height slices.
+    loader : LoaderSettings
+        Batch size, workers, epoch length, shuffle buffer, freed-memory policy.
+    augment : AugmentSettings or None
+        How training frames are augmented (GT sampling when ``gt_database`` is set, flip,
+        rotation, scale); None for no augmentation.
     gt_database : str or None
         The GT database parquet written by ``pipelines/build_shards.py``.
     gt_database_split : str or None
         Paste only objects of this split of the GT database (never val objects into training);
         ``None`` for all.
-    gt_samples : dict of str to int
-        GT-sampling quota per class.
-    gt_min_points : int
-        Smallest database object that may be pasted.
-    gt_ground_gap_m : float
-        How far GT sampling's ground surface is grown into empty cells (the gaps between the
-        lidar's rings) before its footprint test; see ``AugmentSettings.gt_ground_gap_m``.
-    flip_p : float
-        Probability of the y mirror.
-    rotation_max_deg : float
-        Global rotation range, degrees (config input; radians inside).
-    scale_range : [min, max]
-        Global scale range.
-    seed : int
-        Root of every rng (shards, shuffle, augmentation, RANSAC).
-    retain_freed_memory : bool
-        Let the processes that run the loader (its workers, or this one with
-        ``num_workers=0``) keep their freed heap memory instead of returning it to the kernel
-        after every frame (glibc ``mallopt``; see ``gadet.models.data._memory``). It spares
-        the page faults of fresh pages every frame; the price is a resident size that stays
-        at its peak.
     on_damaged : {"stop", "skip"}
         What a damaged sample does (a member whose CRC-32 differs from the set's index, a
         sample that does not decode, non-finite points or boxes, a damaged tar): stop the run
         with a :class:`~gadet.datasets.shards.verify.ShardIntegrityError` naming the shard and
         the member (default), or, for long runs, skip it, log a warning and count it
         (:attr:`damaged_samples`; ``data/damaged_samples`` in the loggers).
+    seed : int
+        Root of every rng (shards, shuffle, augmentation, RANSAC).
     """
 
     def __init__(
@@ -126,77 +80,40 @@ class ShardDataModule(L.LightningDataModule):
         test_shards: str | None = None,
         predict_shards: str | None = None,
         *,
-        classes: list[str] = _D["classes"],  # copied, never changed
-        anchor_sizes: dict[str, list[float]] = _D["anchor_sizes"],
-        x_range_m: list[float] = _D["x_range_m"],
-        y_range_m: list[float] = _D["y_range_m"],
-        z_range_m: list[float] = _D["z_range_m"],
-        cell_size_m: float = _D["cell_size_m"],
-        ground: Literal["surface", "plane"] = _D["ground"],
-        ground_window_m: float = _D["ground_window_m"],
-        ground_tolerance_m: float = _D["ground_tolerance_m"],
-        anchor_stride_m: float = _D["anchor_stride_m"],
-        anchor_min_points: int = _D["anchor_min_points"],
-        anchor_prune: Literal["all", "non_ground"] = _D["anchor_prune"],
-        batch_size: int = 2,
-        num_workers: int = 2,
-        epoch_length: int = 1000,
-        shuffle_buffer: int = 64,
-        augment: bool = True,
+        # frozen records: one shared default instance is safe
+        transform: TransformSettings = TransformSettings(),  # noqa: B008
+        loader: LoaderSettings = LoaderSettings(),  # noqa: B008
+        augment: AugmentSettings | None = AugmentSettings(),  # noqa: B008
         gt_database: str | None = None,
         gt_database_split: str | None = "train",
-        gt_samples: dict[str, int] = {"Car": 15, "Pedestrian": 10, "Cyclist": 10},  # noqa: B006
-        gt_min_points: int = 5,
-        gt_ground_gap_m: float = 1.0,
-        flip_p: float = 0.5,
-        rotation_max_deg: float = 45.0,
-        scale_range: list[float] = [0.95, 1.05],  # noqa: B006
-        seed: int = 0,
-        retain_freed_memory: bool = True,
         on_damaged: Literal["stop", "skip"] = "stop",
+        seed: int = 0,
     ) -> None:
         super().__init__()
-        self.save_hyperparameters()
-        for name, rng_ in (("x_range_m", x_range_m), ("y_range_m", y_range_m),
-                           ("z_range_m", z_range_m), ("scale_range", scale_range)):
-            if len(rng_) != 2:
-                raise ValueError(f"ShardDataModule: {name} must be [min, max], got {rng_}")
-        if batch_size < 1 or num_workers < 0 or epoch_length < 1:
-            raise ValueError(
-                "ShardDataModule: need batch_size >= 1, num_workers >= 0, epoch_length >= 1; got "
-                f"{batch_size}, {num_workers}, {epoch_length}"
-            )
+        try:
+            transform = from_plain(TransformSettings, transform)
+            loader = from_plain(LoaderSettings, loader)
+            augment = None if augment is None else from_plain(AugmentSettings, augment)
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"ShardDataModule: {err}") from None
         if on_damaged not in ("stop", "skip"):
             raise ValueError(f"ShardDataModule: on_damaged must be 'stop' or 'skip', got "
                              f"{on_damaged!r}")
+        self.save_hyperparameters()
+        # hparams hold only plain types (checkpoints load with weights_only=True)
+        for key in list(self.hparams):
+            self.hparams[key] = to_plain(self.hparams[key])
         self.train_shards = train_shards
         self.val_shards = val_shards
         self.test_shards = test_shards
         self.predict_shards = predict_shards
-        self.classes = list(classes)
-        self.anchor_sizes = {k: [float(v) for v in s] for k, s in anchor_sizes.items()}
-        try:
-            self.transform_settings = TransformSettings.from_plain(self.hparams)
-        except ValueError as err:
-            raise ValueError(f"ShardDataModule: {err}") from None
-        self.grid = self.transform_settings.grid
-        self.encoder = FrameEncoder(self.transform_settings, seed=seed)
-        self.augment_settings = (
-            AugmentSettings(
-                gt_samples=dict(gt_samples), gt_min_points=gt_min_points,
-                gt_ground_gap_m=gt_ground_gap_m, flip_p=flip_p,
-                rotation_max_rad=math.radians(rotation_max_deg),
-                scale_range=(float(scale_range[0]), float(scale_range[1])),
-            )
-            if augment
-            else None
-        )
-        self.batch_size = batch_size
-        self.num_workers = num_workers
-        self.epoch_length = epoch_length
-        self.shuffle_buffer = shuffle_buffer
+        self.transform_settings = transform
+        self.loader_settings = loader
+        self.augment_settings = augment
+        self.grid = transform.grid
+        self.classes = list(transform.classes)
+        self.encoder = FrameEncoder(transform, seed=seed)
         self.seed = seed
-        self.retain_freed_memory = bool(retain_freed_memory)
         self.gt_database_path = gt_database
         self.gt_database_split = gt_database_split
         self.on_damaged = on_damaged
@@ -309,11 +226,12 @@ class ShardDataModule(L.LightningDataModule):
             raise ValueError(f"ShardDataModule: no {split}_shards configured")
         rank, world = self._rank_world()
         train = split == "train"
+        loader = self.loader_settings
         settings = StreamSettings(
-            batch_size=self.batch_size, resampled=train,
-            batches_per_epoch=self.epoch_length if train else None,
-            shuffle_buffer=self.shuffle_buffer, seed=self.seed, rank=rank, world_size=world,
-            retain_freed_memory=self.retain_freed_memory, on_damaged=self.on_damaged,
+            batch_size=loader.batch_size, resampled=train,
+            batches_per_epoch=loader.epoch_length if train else None,
+            shuffle_buffer=loader.shuffle_buffer, seed=self.seed, rank=rank, world_size=world,
+            retain_freed_memory=loader.retain_freed_memory, on_damaged=self.on_damaged,
         )
         stream = ShardStream(
             self._urls[split], encoder=self.encoder, settings=settings,
@@ -325,5 +243,5 @@ class ShardDataModule(L.LightningDataModule):
         return stream
 
     def _loader(self, split: str):
-        return make_epoch_loader(self.stream(split), num_workers=self.num_workers,
+        return make_epoch_loader(self.stream(split), num_workers=self.loader_settings.num_workers,
                                  epoch_fn=self._current_epoch)
