@@ -2,8 +2,9 @@
 """Ground cost against points per frame, and ground quality on every simulated sensor and rig.
 
 Three ground methods run in one process, pinned to one core (``os.sched_setaffinity``, the same
-as ``taskset -c 1``), their calls interleaved frame by frame and repeat by repeat (the order
-turned at every repeat), so that the shared machine's swings in speed hit them alike:
+as ``taskset -c 1``), their calls interleaved method by method and cloud by cloud within every
+repeat (the order turned at every repeat), so that the shared machine's swings in speed hit
+every method and every size alike:
 
 - ``ground_surface``: :func:`gadet.geometry.ground.segment_ground` (surface and labels in one
   pass, the default window and tolerance);
@@ -166,26 +167,29 @@ def sim_clouds() -> list[dict]:
 
 
 def time_interleaved(methods: dict, clouds: list[dict], repeats: int) -> dict:
-    """Per method, the median ms per cloud (wall and thread CPU), calls interleaved."""
+    """Per method, the median ms per cloud (wall and thread CPU), calls interleaved.
+
+    Each repeat goes over every cloud, and on each cloud over every method (the order turned
+    at every repeat and cloud), so that a burst of load on the shared machine reaches all
+    sizes and methods alike instead of one cloud's repeats.
+    """
     names = list(methods)
-    wall = {m: [] for m in names}
-    cpu = {m: [] for m in names}
     for c in clouds:
-        p = c["points"]
         for m in names:
-            methods[m](p)  # warm: compiled kernels, buffers
-        w = {m: [] for m in names}
-        u = {m: [] for m in names}
-        for r in range(repeats):
-            for m in names[r % len(names):] + names[: r % len(names)]:
+            methods[m](c["points"])  # warm: compiled kernels, buffers
+    w = [{m: [] for m in names} for _ in clouds]
+    u = [{m: [] for m in names} for _ in clouds]
+    for r in range(repeats):
+        for i, c in enumerate(clouds):
+            p = c["points"]
+            turn = (r + i) % len(names)
+            for m in names[turn:] + names[:turn]:
                 c0, w0 = time.thread_time(), time.perf_counter()
                 methods[m](p)
-                w[m].append((time.perf_counter() - w0) * 1e3)
-                u[m].append((time.thread_time() - c0) * 1e3)
-        for m in names:
-            wall[m].append(float(np.median(w[m])))
-            cpu[m].append(float(np.median(u[m])))
-    return {"wall_ms": wall, "cpu_ms": cpu}
+                w[i][m].append((time.perf_counter() - w0) * 1e3)
+                u[i][m].append((time.thread_time() - c0) * 1e3)
+    return {"wall_ms": {m: [float(np.median(x[m])) for x in w] for m in names},
+            "cpu_ms": {m: [float(np.median(x[m])) for x in u] for m in names}}
 
 
 def linear_fit(n_points, ms) -> dict:
