@@ -77,9 +77,10 @@ def _not_finite(x):
 
 
 @kernel(inline=True)
-def _chunk_cells(q, ncol, m, codes, cells, chunk_codes):
-    """The cell and height code of each of the ``m`` points in ``q`` (rows of ``ncol`` floats);
-    1 when a coordinate is not finite, else 0. Branch-free, so that the loop vectorises."""
+def _chunk_cells(q, ncol, m, codes, cells, chunk_codes, zs):
+    """The cell, height code and z of each of the ``m`` points in ``q`` (rows of ``ncol``
+    floats); 1 when a coordinate is not finite, else 0. Branch-free, so that the loop
+    vectorises."""
     x0, y0, inv_cell, z0, inv_q, n_x, n_y, n_codes = codes
     bx = _bits(np.float32(n_x))
     by = _bits(np.float32(n_y))
@@ -100,6 +101,7 @@ def _chunk_cells(q, ncol, m, codes, cells, chunk_codes):
         cell = np.int32(fx) * row + np.int32(fy)
         cells[k] = cell if inside else spare
         chunk_codes[k] = np.int16(fz) if inside else _EMPTY_BIN
+        zs[k] = z
     return bad
 
 
@@ -117,7 +119,7 @@ def _scatter_max(cells, chunk_codes, hmap, m):
 
 
 @kernel
-def bin_max(flat, ncol, codes, hmap, cell_of, chunk_codes):
+def bin_max(flat, ncol, codes, hmap, cell_of, z_of, chunk_codes):
     """Bin points into the int16 height map, keeping each cell's max code.
 
     The points go in chunks: the cells and codes of a chunk in one branch-free, vectorised loop
@@ -136,6 +138,8 @@ def bin_max(flat, ncol, codes, hmap, cell_of, chunk_codes):
         the spare that points outside the region or z band go to.
     cell_of : ndarray of shape (N,), int32
         Out: each point's cell ``i * n_y + j``, or ``n_x * n_y`` (the spare) outside.
+    z_of : ndarray of shape (N,), float32
+        Out: each point's z, for :func:`label_points` (the points are not read twice).
     chunk_codes : ndarray of shape (chunk,), int16
         Scratch: one chunk's codes.
 
@@ -149,11 +153,12 @@ def bin_max(flat, ncol, codes, hmap, cell_of, chunk_codes):
     bad = np.int32(0)
     for s in range(0, n, chunk):
         m = min(chunk, n - s)
-        cells = cell_of[s:]
+        cells, zs = cell_of[s:], z_of[s:]
         if ncol == 4:  # x, y, z, intensity: the constant stride lets the loop vectorise
-            bad = max(bad, _chunk_cells(flat[s * 4 :], 4, m, codes, cells, chunk_codes))
+            bad = max(bad, _chunk_cells(flat[s * 4 :], 4, m, codes, cells, chunk_codes, zs))
         else:
-            bad = max(bad, _chunk_cells(flat[s * ncol :], ncol, m, codes, cells, chunk_codes))
+            bad = max(bad, _chunk_cells(flat[s * ncol :], ncol, m, codes, cells, chunk_codes,
+                                        zs))
         _scatter_max(cells, chunk_codes, hmap, m)
     return bad
 
@@ -328,14 +333,8 @@ def filter_decode(hmap, n_x, n_y, r, q, offset, shifts, scratch, height_out, low
     return 0
 
 
-@kernel(inline=True)
-def _label_rows(q, ncol, cell_of, height, tolerance, labels):
-    for k in range(labels.shape[0]):
-        labels[k] = q[k * ncol + 2] <= height[np.uint64(cell_of[k])] + tolerance
-
-
 @kernel
-def label_points(flat, ncol, cell_of, height, tolerance, labels):
+def label_points(z_of, cell_of, height, tolerance, labels):
     """``labels[k] = z_k <= height(cell_k) + tolerance`` (False outside), as the numpy path.
 
     A point's cell holds a point, so its height is the decoded code, the same float32 as the
@@ -344,8 +343,7 @@ def label_points(flat, ncol, cell_of, height, tolerance, labels):
 
     Parameters
     ----------
-    flat, ncol : as :func:`bin_max`
-    cell_of : ndarray of shape (N,), int32
+    z_of, cell_of : ndarray of shape (N,), float32 and int32
         From :func:`bin_max`.
     height : ndarray of shape (n_x * n_y + 1,), float32
         The surface (``height_out`` of :func:`filter_decode`, flattened) and a NaN.
@@ -353,10 +351,8 @@ def label_points(flat, ncol, cell_of, height, tolerance, labels):
     labels : ndarray of shape (N,), bool
         Out.
     """
-    if ncol == 4:  # a constant stride, as in bin_max
-        _label_rows(flat, 4, cell_of, height, tolerance, labels)
-    else:
-        _label_rows(flat, ncol, cell_of, height, tolerance, labels)
+    for k in range(labels.shape[0]):
+        labels[k] = z_of[k] <= height[np.uint64(cell_of[k])] + tolerance
     return 0
 
 
@@ -508,8 +504,8 @@ def estimate(p, grid, r, shifts, tolerance_m, pits, coarse=None):
     work.hmap.fill(_EMPTY_BIN)
     flat = (p if p.flags.c_contiguous else np.ascontiguousarray(p)).reshape(-1)
     ncol = p.shape[1]
-    cell_of = _cell_buffer(len(p))
-    if bin_max(flat, ncol, codes, work.hmap, cell_of, work.chunk_codes):
+    cell_of, z_of = _point_buffers(len(p))
+    if bin_max(flat, ncol, codes, work.hmap, cell_of, z_of, work.chunk_codes):
         return None
     lowering = _NO_LOWERING
     if pits or coarse is not None:
@@ -531,7 +527,7 @@ def estimate(p, grid, r, shifts, tolerance_m, pits, coarse=None):
     if tolerance_m is None:
         return height, None
     labels = np.empty(len(p), dtype=bool)
-    label_points(flat, ncol, cell_of, cells, np.float32(tolerance_m), labels)
+    label_points(z_of, cell_of, cells, np.float32(tolerance_m), labels)
     return height, labels
 
 
@@ -548,13 +544,14 @@ class _Scratch(NamedTuple):
 _SCRATCH = threading.local()
 
 
-def _cell_buffer(n: int) -> np.ndarray:
-    """A per-thread (n,) int32 buffer for the points' cells, kept at the largest size asked
-    for: a fresh one per call is page-faulted in, a cost that grows with the points."""
-    buf = getattr(_SCRATCH, "cells", None)
-    if buf is None or len(buf) < n:
-        _SCRATCH.cells = buf = np.empty(n, np.int32)
-    return buf[:n]
+def _point_buffers(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per-thread (n,) int32 and float32 buffers for the points' cells and z, kept at the
+    largest size asked for: fresh ones are page-faulted in on every call, a cost that grows
+    with the points."""
+    bufs = getattr(_SCRATCH, "points", None)
+    if bufs is None or len(bufs[0]) < n:
+        _SCRATCH.points = bufs = (np.empty(n, np.int32), np.empty(n, np.float32))
+    return bufs[0][:n], bufs[1][:n]
 _CHUNK = 512  # points per chunk of bin_max: its codes stay in L1
 
 
