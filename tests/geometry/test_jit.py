@@ -119,6 +119,34 @@ def test_empty_all_outside_float64_and_strided_input():
     assert_same(*both(wide[:, 2:6], grid))  # a strided (non-contiguous) view
 
 
+def test_surfaces_held_are_never_overwritten_and_dropped_ones_are_reused():
+    # the compiled path writes a new surface into a buffer that no earlier surface holds any
+    # more (fresh memory is page-faulted in): surfaces, views and exports still held keep
+    # their heights through later calls, and a dropped surface's buffer comes back
+    grid = BevGrid(x_min_m=-5, x_max_m=5, y_min_m=-4, y_max_m=4)
+    rng = np.random.default_rng(11)
+    clouds = [rng.uniform([-5, -4, -2, 0], [5, 4, 2, 1], size=(3000, 4)).astype(np.float32)
+              for _ in range(6)]
+    held = [_estimate(clouds[0], grid, 1.9, tolerance_m=None, compiled=True)[0]]
+    view = _estimate(clouds[1], grid, 1.9, tolerance_m=None, compiled=True)[0].height[2:, 1:]
+    export = memoryview(_estimate(clouds[2], grid, 1.9, tolerance_m=None, compiled=True)[0]
+                        .height)
+    want = [held[0].height.copy(), view.copy(), np.asarray(export).copy()]
+    for p in clouds[3:]:
+        held.append(_estimate(p, grid, 1.9, tolerance_m=None, compiled=True)[0])
+    np.testing.assert_array_equal(held[0].height, want[0])
+    np.testing.assert_array_equal(view, want[1])
+    np.testing.assert_array_equal(np.asarray(export), want[2])
+    for s, p in zip(held[1:], clouds[3:], strict=True):  # each a surface of its own points
+        np.testing.assert_array_equal(
+            s.height, _estimate(p, grid, 1.9, tolerance_m=None, compiled=False)[0].height)
+
+    address = held[-1].height.__array_interface__["data"][0]
+    del held, view, export, s
+    again = [_estimate(p, grid, 1.9, tolerance_m=None, compiled=True)[0] for p in clouds[:2]]
+    assert address in [a.height.__array_interface__["data"][0] for a in again]
+
+
 @pytest.mark.parametrize("compiled", [False, True])
 def test_non_finite_is_refused_by_both(compiled):
     pts = np.random.default_rng(3).uniform(-5, 5, size=(300, 4)).astype(np.float32)

@@ -22,6 +22,7 @@ negative indices. Scalars come grouped in the records of :mod:`gadet.geometry._k
 
 from __future__ import annotations
 
+import sys
 import threading
 from typing import NamedTuple
 
@@ -520,7 +521,7 @@ def estimate(p, grid, r, shifts, tolerance_m, pits, coarse=None):
             kc.lowest_tops(work.hmap, n_x, n_y, 0, block, work.close_rows[0], blocks)
         if block:
             lowering = kc.lowering_of(blocks, b_x, b_y, n_y, coarse, z0, q)
-    cells = np.empty(n_x * n_y + 1, dtype=np.float32)
+    cells = _surface_buffer(n_x * n_y + 1)
     cells[-1] = np.nan  # the spare cell: points outside are not ground
     height = cells[:-1].reshape(n_x, n_y)
     filter_decode(work.hmap, n_x, n_y, r, q, offset, shifts, work.rows, height, lowering)
@@ -542,6 +543,26 @@ class _Scratch(NamedTuple):
 
 
 _SCRATCH = threading.local()
+
+
+_SURFACES = 2  # heights buffers a thread keeps for reuse
+
+
+def _surface_buffer(size: int) -> np.ndarray:
+    """A (size,) float32 buffer for a new surface's heights: one of this thread's last
+    ``_SURFACES`` that nothing references any more (CPython's reference count: no surface,
+    view or copy-free export holds it), else a fresh one. Fresh multi-megabyte memory is
+    page-faulted in as it is first written, which can cost more than the filter."""
+    pool = getattr(_SCRATCH, "surfaces", None)
+    if pool is None:
+        _SCRATCH.surfaces = pool = []
+    for k in range(len(pool)):
+        if len(pool[k]) == size and sys.getrefcount(pool[k]) == 2:  # the pool, the argument
+            return pool[k]
+    buf = np.empty(size, np.float32)
+    pool.insert(0, buf)
+    del pool[_SURFACES:]
+    return buf
 
 
 def _point_buffers(n: int) -> tuple[np.ndarray, np.ndarray]:
