@@ -1,0 +1,119 @@
+#!/usr/bin/env python
+"""Train a detector on the KITTI-style synthetic world only, for the real KITTI frames.
+
+Usage::
+
+    .venv/bin/python bench/sim_to_real.py [--out runs/sim_to_real] [--drives 100] [--frames 8]
+        [--seed 0] [--workers 2] [--steps N] [--dry-run]
+
+1. simulates ``--drives`` drives of ``--frames`` frames in the ``kitti`` world style with
+   per-drive domain randomisation (``pipelines/simulate.py --style kitti --randomise``, terrain
+   ``mixed``, fixed ``--seed``);
+2. builds the shards and the GT database (``pipelines/build_shards.py``);
+3. trains on them alone (``pipelines/train.py fit --config configs/sim_to_real.yaml``), never on
+   a real label, and copies the last checkpoint to ``<out>/model.ckpt``;
+4. prints the commands that evaluate it on the 19 real KITTI frames of the sample data
+   (``bench/evaluate_real.py``), beside the ``make demo`` model.
+
+It writes ``<out>/times.json`` (wall seconds per stage, seconds per simulated frame and per
+training step, start-up included) and prints them. A world already simulated under ``<out>`` is
+kept. ``--dry-run`` prints the commands without running them. The real
+frames are the test set: nothing here reads them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import shutil
+import sys
+from pathlib import Path
+
+from pipelines import chain
+
+REPO = Path(__file__).resolve().parents[1]
+CONFIG = REPO / "configs" / "sim_to_real.yaml"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--out", type=Path, default=REPO / "runs" / "sim_to_real")
+    p.add_argument("--config", type=Path, default=CONFIG)
+    p.add_argument("--drives", type=int, default=100)
+    p.add_argument("--frames", type=int, default=8, help="frames per drive (10 Hz)")
+    p.add_argument("--seed", type=int, default=0, help="world and training seed")
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--steps", type=int, default=None, help="training steps (default: config)")
+    p.add_argument("--dry-run", action="store_true", help="print the commands, run nothing")
+    return p
+
+
+def commands(args) -> dict[str, list[str]]:
+    """The simulate, build and fit command lines, by stage."""
+    world, shards = args.out / "world", args.out / "shards"
+    fit = chain.python(
+        "train.py", "fit", "--config", args.config,
+        f"--data.train_shards={chain.shard_glob(shards)}", "--data.val_shards=null",
+        f"--data.gt_database={shards / 'gt_database.parquet'}",
+        f"--trainer.default_root_dir={args.out / 'train'}", f"--seed_everything={args.seed}",
+        *([] if args.steps is None else [f"--trainer.max_steps={args.steps}"]))
+    return {
+        "simulate": chain.simulate_cmd(world, drives=args.drives, frames=args.frames,
+                                       seed=args.seed, terrain="mixed", workers=args.workers,
+                                       style="kitti", randomise=True),
+        "build shards": chain.build_cmd("synthetic", world, shards, workers=args.workers),
+        "train": fit,
+    }
+
+
+def evaluation_commands(out: Path) -> list[str]:
+    """How to evaluate the model, and the ``make demo`` model beside it, on the real frames."""
+    py = ".venv/bin/python"
+    return [
+        f"{py} bench/evaluate_real.py --ckpt {out / 'model.ckpt'} --out {out / 'real'} "
+        "--name sim_to_real",
+        f"{py} bench/evaluate_real.py --ckpt runs/demo/model.ckpt --out {out / 'real_demo'} "
+        "--name demo",
+        f"gadet-predict --kitti-object ../shared/data/kitti_object --ckpt_path "
+        f"{out / 'model.ckpt'} --out {out / 'pictures'}",
+    ]
+
+
+def max_steps(config: Path, override: int | None) -> int:
+    """The training steps: ``--steps``, or the config's ``trainer.max_steps``."""
+    if override is not None:
+        return int(override)
+    return int(chain.load_yaml(config)["trainer"]["max_steps"])
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    args.out = args.out.resolve()
+    cmds = commands(args)
+    if args.dry_run:
+        for name, cmd in cmds.items():
+            print(f"# {name}\n{' '.join(shlex.quote(c) for c in cmd)}")
+    else:
+        times = chain.StageTimes()
+        if not (args.out / "world").is_dir():
+            times.add("simulate", chain.run(cmds["simulate"]))
+        times.add("build shards", chain.run(cmds["build shards"]))
+        times.add("train", chain.run(cmds["train"]))
+        shutil.copyfile(chain.last_checkpoint(args.out / "train"), args.out / "model.ckpt")
+        n_frames = args.drives * args.frames
+        per = {"sim_s_per_frame": times.seconds.get("simulate", float("nan")) / n_frames,
+               "build_s_per_frame": times.seconds["build shards"] / n_frames,
+               "train_s_per_step": times.seconds["train"] / max_steps(args.config, args.steps)}
+        chain.write_json(args.out / "times.json", {"stages_s": times.seconds, **per,
+                                                    "frames": n_frames, "seed": args.seed})
+        print("\n" + times.to_markdown())
+        print(", ".join(f"{k} {v:.3f}" for k, v in per.items()))
+        print(f"\nmodel: {args.out / 'model.ckpt'}")
+    print("\n# evaluate on the 19 real KITTI frames (the test set):")
+    for line in evaluation_commands(args.out):
+        print(line)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
