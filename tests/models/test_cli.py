@@ -221,6 +221,7 @@ def test_predict_writes_kitti_files_the_readers_read_back(config):
 REPO = Path(__file__).resolve().parents[2]
 
 
+@pytest.mark.slow  # about 2 s each: the LightningCLI parser of the whole schema
 @pytest.mark.parametrize(("stack", "expect"), [
     (["demo.yaml"], {("data", "transform", "grid", "x_min_m"): -40.0,
                      ("data", "transform", "anchor_prune"): "non_ground",
