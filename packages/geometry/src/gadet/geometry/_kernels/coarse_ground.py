@@ -191,33 +191,37 @@ def lowest_tops(hmap, n_x, n_y, r, block, rows, out):
 
 
 @kernel
+def _min_in_place(acc, b, n):
+    """``acc[:n] = minimum(acc[:n], b[:n])``."""
+    for j in range(n):
+        x = acc[j]
+        y = b[j]
+        acc[j] = y if y < x else x
+
+
+@kernel
 def window_min(src, b_x, b_y, w, rows, out):
     """``out[I, J]`` = the min of ``src`` over the ``w`` x ``w`` blocks around ``(I, J)`` (odd
     ``w``; blocks past the edge ignored): the numpy code's min filter, rows then columns. All
-    (b_x * b_y,) int16, row by row; ``rows`` scratch of that size."""
+    (b_x * b_y,) int16, row by row; ``rows`` scratch of that size. Whole rows at a time (slices),
+    so that the mins vectorise."""
     r = w // 2
     for i in range(b_x):
         lo, hi = max(i - r, 0), min(i + r + 1, b_x)
+        acc = rows[i * b_y :]
+        first = src[lo * b_y :]
         for j in range(b_y):
-            rows[np.uint64(i * b_y + j)] = src[np.uint64(lo * b_y + j)]
+            acc[j] = first[j]
         for a in range(lo + 1, hi):
-            for j in range(b_y):
-                v = src[np.uint64(a * b_y + j)]
-                k = np.uint64(i * b_y + j)
-                rows[k] = v if v < rows[k] else rows[k]
+            _min_in_place(acc, src[a * b_y :], b_y)
     for i in range(b_x):
-        base = i * b_y
+        row = rows[i * b_y :]
+        o = out[i * b_y :]
         for j in range(b_y):
-            out[np.uint64(base + j)] = rows[np.uint64(base + j)]
+            o[j] = row[j]
         for b in range(1, min(r, b_y - 1) + 1):  # the neighbours b to each side
-            for j in range(b_y - b):
-                k = np.uint64(base + j)
-                v = rows[k + np.uint64(b)]
-                out[k] = v if v < out[k] else out[k]
-            for j in range(b, b_y):
-                k = np.uint64(base + j)
-                v = rows[k - np.uint64(b)]
-                out[k] = v if v < out[k] else out[k]
+            _min_in_place(o, row[b:], b_y - b)
+            _min_in_place(o[b:], row, b_y - b)
     return 0
 
 

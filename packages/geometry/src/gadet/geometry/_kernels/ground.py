@@ -194,7 +194,7 @@ def _decode_row(acc, own, q, offset, height_out, n):
         height_out[j] = nan if own[j] == _EMPTY_BIN else h
 
 
-@kernel(inline=True)
+@kernel
 def _decode_row_lowered(acc, own, q, offset, height_out, n, lowering):
     """:func:`_decode_row`, then a cell above its block's limit takes its block's ground."""
     nan = np.float32(np.nan)
@@ -213,7 +213,7 @@ def _emit_row(acc, own, q, offset, height_out, n, lowering):
         _decode_row(acc, own, q, offset, height_out, n)
 
 
-@kernel(inline=True)
+@kernel
 def _spread_blocks(lowering, bi, n):
     """One output row's ground and limit: block row ``bi``'s values over its cells."""
     block = lowering.block
@@ -250,7 +250,8 @@ def filter_decode(hmap, n_x, n_y, r, q, offset, shifts, scratch, height_out, low
     window. Rows without a point are all ``INT16_MAX`` (the identity of min) after the pass along
     y, so a flag stands in for them and they are skipped; an output row whose own cells are all
     empty is all NaN. Both skips are exact, and most rows of a 360-degree sweep are sparse. The
-    row helpers are inlined: a call per row and helper costs a sixth of the filter.
+    row helpers are inlined (a call per row and helper costs a sixth of the filter), but for
+    the coarse ground's two, which LLVM vectorises only as functions of their own.
 
     Parameters
     ----------
