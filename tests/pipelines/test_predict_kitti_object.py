@@ -91,3 +91,19 @@ def test_not_a_kitti_folder_is_exit_2_naming_it(drive, tmp_path, capsys):  # noq
                  "--ckpt_path", str(ckpt)]) == 2
     err = capsys.readouterr().err
     assert str(tmp_path / "training") in err and "velodyne/" in err
+
+
+def test_stripped_checkpoint_predicts_the_same_and_is_smaller(drive, kitti_folder, tmp_path):  # noqa: F811
+    import torch
+
+    from gadet.models.pretrained import KEPT_KEYS, strip_checkpoint
+
+    _, ckpt, _, tables = drive
+    small = strip_checkpoint(ckpt, tmp_path / "small.ckpt")
+    assert small.stat().st_size < ckpt.stat().st_size
+    assert set(torch.load(small, weights_only=True)) <= set(KEPT_KEYS)
+    out = tmp_path / "pred"
+    assert main(["--kitti-object", str(kitti_folder), "--out", str(out), "--ckpt_path",
+                 str(small), "--fov", "full", "--no-pictures", "--no-progress"]) == 0
+    for i, ref in enumerate(tables):
+        np.testing.assert_array_equal(np.load(out / "boxes_lidar" / f"{i:06d}.npy"), ref)
