@@ -106,7 +106,7 @@ def _row(name: str, report, ap: dict) -> str:
     return "| " + " | ".join(cells) + " |"
 
 
-HEADER = ("| frames | n | Cars | recall @0.5 | recall @0.7 | unmatched / frame | "
+HEADER = ("| folder | frames | Cars | recall @0.5 | recall @0.7 | unmatched / frame | "
           "BEV AP@0.7 R40 e/m/h | 3D AP@0.7 R40 e/m/h | BEV AP@0.5 R40 e/m/h |\n"
           "|---|---:|---:|---:|---:|---:|---|---|---|")
 
