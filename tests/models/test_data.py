@@ -1,7 +1,7 @@
 """gadet.models.data: shard listing, decoding, the frame encoder, collate and the data module.
 
-Shards are written here with ``webdataset.TarWriter`` in the sample format of CONTRACTS.md
-("Helper shards"), on a tiny 20 x 20 m grid at 0.4 m so that every test stays fast.
+Shards are written here with ``webdataset.TarWriter`` in the sample format of docs/design.md
+(the shard format), on a tiny 20 x 20 m grid at 0.4 m so that every test stays fast.
 """
 
 from __future__ import annotations
