@@ -23,7 +23,9 @@ Frames:
   by construction). In the hilly world each rig drives 3 frames, and the clouds of 1, 2 and 3
   consecutive frames merged (each brought into frame 0's vehicle frame) give each rig three
   sizes for its own fit, up to about 570k points for the HDL-64E + 4 VLP-16 rig. Quality is
-  scored on single frames only (objects move between frames).
+  scored on single frames only (objects move between frames), and for the ground surface's
+  segmentation setting too (``bench_ground.SEGMENTATION``: pit fill and coarse ground; quality
+  only, not timed).
 
 Recorded per method: the median time per frame (of ``--repeats`` calls), both wall time and
 the thread's CPU time (``time.thread_time``: on a shared machine the wall time also counts
@@ -61,6 +63,7 @@ import numpy as np  # noqa: E402
 from _machine import machine  # noqa: E402  (bench/ is the script's folder, on sys.path)
 from _reference import naive_segment  # noqa: E402
 from _timing import pin_one_core  # noqa: E402
+from bench_ground import SEGMENTATION  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 DATA = REPO.parent / "shared" / "data"
@@ -274,6 +277,18 @@ def markdown(result: dict) -> str:
             cells += [f"{row['cpu_ms'][m]:.2f}", f"{q['f1_pct']:.1f}",
                       f"{q['recall_pct']:.1f}", leak]
         lines.append("| " + " | ".join(cells) + " |")
+    seg = {row["name"]: row["quality"] for row in result["sim"]["segmentation_quality"]}
+    lines += ["", "Quality only, the ground surface's segmentation setting "
+              f"({', '.join(f'{k}={v}' for k, v in SEGMENTATION.items())}) beside its default:",
+              "", "| world / rig | default F1 | segmentation F1 | precision | recall | leak |",
+              "|---|---:|---:|---:|---:|---:|"]
+    for row in result["sim"]["frames"]:
+        if row["sweeps"] == 1:
+            q = seg[row["name"]]
+            leak = "-" if q["leak_pct"] is None else f"{q['leak_pct']:.2f} %"
+            lines.append(f"| {row['name']} | {row['quality']['ground_surface']['f1_pct']:.1f} | "
+                         f"{q['f1_pct']:.1f} | {q['precision_pct']:.1f} | "
+                         f"{q['recall_pct']:.1f} | {leak} |")
     fit = result["sim"]["fit"]
     lines.append("\nAll simulated clouds, linear fit of CPU ms: " + "; ".join(
         f"{m} {fit[m]['fixed_ms']:.2f} ms + {fit[m]['ns_per_point']:.2f} ns/point"
@@ -368,6 +383,11 @@ def main(argv=None) -> int:
             "cpu_ms": {m: ts["cpu_ms"][m][i] for m in methods},
             "quality": {m: quality(c, methods[m](c["points"])) for m in methods},
         })
+    from gadet.geometry.ground import segment_ground
+
+    seg_quality = [{"name": c["name"], "setting": SEGMENTATION,
+                    "quality": quality(c, segment_ground(c["points"], **SEGMENTATION)[1])}
+                   for c in sim if c["sweeps"] == 1]
     result = {
         "benchmark": "bench/bench_ground_scaling.py",
         "date_utc": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
@@ -375,7 +395,8 @@ def main(argv=None) -> int:
         "repeats": args.repeats, "methods": list(methods),
         "kitti": kit,
         "sim": {"frames": frames, "fit": {m: linear_fit(n_s, ts["cpu_ms"][m]) for m in methods},
-                "fit_by_rig": fit_by_rig(frames, list(methods))},
+                "fit_by_rig": fit_by_rig(frames, list(methods)),
+                "segmentation_quality": seg_quality},
         "run_s": round(time.perf_counter() - t_start, 1),
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
