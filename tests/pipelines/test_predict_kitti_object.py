@@ -107,3 +107,36 @@ def test_stripped_checkpoint_predicts_the_same_and_is_smaller(drive, kitti_folde
                  str(small), "--fov", "full", "--no-pictures", "--no-progress"]) == 0
     for i, ref in enumerate(tables):
         np.testing.assert_array_equal(np.load(out / "boxes_lidar" / f"{i:06d}.npy"), ref)
+
+
+def test_labels_as_detections_score_full_recall_on_real_frames(kitti_training, tmp_path):
+    """The 9 real frames' own Car labels, written as detections (distinct scores), find every
+    target at 0.7 and leave nothing unmatched. Their official AP is the devkit's ceiling on so few
+    labels: its R40 sampling moves one recall step (1/40) per true positive, so n valid labels
+    fill n - 1 of the 40 points: (5 - 1) / 40 = 10 % easy, (11 - 1) / 40 = 25 % moderate."""
+    from gadet.datasets.kitti.labels import write_label
+    from gadet.datasets.kitti.object import KittiObjectDataset
+    from gadet.models.kitti_predict import score_kitti_object
+
+    ds = KittiObjectDataset(kitti_training, crop_fov=False)
+    (tmp_path / "label_2").mkdir()
+    (tmp_path / "boxes_lidar").mkdir()
+    k = 0
+    for fid in ds.frame_ids:
+        f = ds[fid]
+        cars = [i for i, n in enumerate(f.names) if n == "Car"]
+        rows = [o for o in ds.read_objects(fid) if o.type == "Car"]
+        scores = 1.0 - 0.01 * (k + np.arange(len(rows)))
+        k += len(rows)
+        write_label(tmp_path / "label_2" / f"{fid}.txt",
+                    [replace(o, score=float(s)) for o, s in zip(rows, scores, strict=True)])
+        table = np.zeros((len(cars), 9), np.float32)
+        table[:, :7], table[:, 7] = f.boxes[cars], scores
+        np.save(tmp_path / "boxes_lidar" / f"{fid}.npy", table)
+    score = score_kitti_object(tmp_path, kitti_training, ["Car"])
+    r = score.recall
+    assert r.n_frames == 9 and r.n_targets == 13  # the independent tool counts 13 too
+    assert r.recall(0.7) == 1.0 and r.n_unmatched == 0
+    assert score.ap["bev@0.7"]["easy"] == pytest.approx(100 * 4 / 40)
+    assert score.ap["bev@0.7"]["moderate"] == pytest.approx(100 * 10 / 40)
+    assert score.ap["3d@0.5"]["hard"] == pytest.approx(100 * 10 / 40)
