@@ -18,8 +18,13 @@ On its embedded default (the synthetic world) it:
 4. predicts on the held-out drives (``train.py predict``: KITTI label_2 + lidar-frame boxes);
 5. evaluates with the paper's 360° protocol (distance and point-density bins, IoU 0.7 / 0.5);
 6. runs the ground evaluation (``pipelines/evaluate_ground.py``) on the held-out drives;
-7. writes ``<out>/report.md`` with the AP tables, the ground table, the time per stage and the
-   MCAP paths, PNGs under ``<out>/pictures/`` and the checkpoint ``<out>/model.ckpt``.
+7. runs its model and the shipped pretrained weights (:mod:`gadet.models.pretrained`, trained
+   on the synthetic world only) on real labelled KITTI frames, where there are any: ``--real-frames
+   DIR`` (a KITTI object split folder), by default the sample data's ``kitti_object/training``
+   (``GADET_SAMPLE_DATA``, else ``../shared/data`` beside the repository);
+8. writes ``<out>/report.md`` with the AP tables, each saying whether its frames are synthetic or
+   real, the ground table, the time per stage and the MCAP paths, PNGs under
+   ``<out>/pictures/`` and the checkpoint ``<out>/model.ckpt``.
 
 ``--kitti-root DIR`` runs the same chain on a real download instead: a KITTI object folder
 (``DIR/training/velodyne``; frames split 80/20 by id, or by ``DIR/ImageSets/{train,val}.txt``
@@ -45,6 +50,15 @@ from pipelines import chain
 DEMO_CONFIG = chain.REPO / "configs" / "demo.yaml"
 
 
+def default_real_frames() -> Path | None:
+    """The sample data's labelled real frames, where they are (else None)."""
+    import os
+
+    root = Path(os.environ.get("GADET_SAMPLE_DATA", chain.REPO.parent / "shared" / "data"))
+    folder = root / "kitti_object" / "training"
+    return folder if (folder / "velodyne").is_dir() else None
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--out", type=Path, default=chain.REPO / "runs" / "demo")
@@ -53,6 +67,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", type=Path, default=DEMO_CONFIG)
     chain.add_world_arguments(p, drives=4, frames=12, heldout_drives=2, heldout_frames=6)
     p.add_argument("--ground", choices=("surface", "plane"), default="surface")
+    p.add_argument("--real-frames", type=Path, default=None,
+                   help="labelled real KITTI object frames to score both models on (default: "
+                   "the sample data's kitti_object/training, where it exists)")
     return p
 
 
@@ -259,8 +276,46 @@ def kitti_section(args) -> list[str]:
             demote(md.read_text()), ""]
 
 
+def real_frames_section(args, times: chain.StageTimes) -> list[str]:
+    """The demo model and the shipped weights on labelled real KITTI frames (report lines)."""
+    folder = args.real_frames or default_real_frames()
+    head = ["## On real KITTI frames", ""]
+    if folder is None:
+        return head + ["Not run: no labelled real frames (pass `--real-frames DIR`, a KITTI "
+                       "object split folder, or set `GADET_SAMPLE_DATA`).", ""]
+    from gadet.models.infer import CheckpointDetector
+    from gadet.models.kitti_predict import (
+        ceiling_score,
+        predict_kitti_object,
+        score_kitti_object,
+        score_table,
+    )
+    from gadet.models.pretrained import PRETRAINED_CAR
+
+    t0 = time.perf_counter()
+    models = {"this demo's model (synthetic hilly world)": args.out / "model.ckpt"}
+    if PRETRAINED_CAR.is_file():
+        models["pretrained weights (synthetic, KITTI style)"] = PRETRAINED_CAR
+    rows = {}
+    for k, (name, ckpt) in enumerate(models.items()):
+        detector = CheckpointDetector(ckpt)
+        out = args.out / "real" / f"model_{k}"
+        predict_kitti_object(detector, folder, out, progress=False)
+        rows[name] = score_kitti_object(out, folder, detector.classes)
+    rows["the labels as detections (the ceiling)"] = ceiling_score(folder)
+    times.add("real frames", time.perf_counter() - t0)
+    return head + [
+        f"`{folder}`: real frames, real labels. Neither model was trained on a real label. "
+        "Cars with at least one point 0 to 40 m ahead and within 16 m to each side: recall at BEV "
+        "IoU 0.5 and 0.7, and detections there per frame with no vehicle under them; the "
+        "official AP (R40) for Cars within 50 m, camera view. On so few frames even the labels "
+        "score far below 100 (the last row): the devkit's R40 sampling moves one recall step "
+        "per true positive.", "", score_table(rows).replace("| folder |", "| model |"), "",
+        "BEV pictures of the detections: `real/model_*/bev/`.", ""]
+
+
 def write_report(args, settings, metrics, ground, times, pictures_written, heldout: Path,
-                 source: str) -> Path:
+                 source: str, real: list[str]) -> Path:
     mcaps = sorted((heldout / "mcap").glob("*.mcap")) if (heldout / "mcap").is_dir() else []
     g = settings.grid
     rel = [p.relative_to(args.out) for p in pictures_written]
@@ -276,9 +331,13 @@ def write_report(args, settings, metrics, ground, times, pictures_written, heldo
         f"y {[g.y_min_m, g.y_max_m]} m at {g.cell_size_m} m, classes "
         f"{list(settings.classes)}; checkpoint `model.ckpt`.",
         "",
-        "## Detection (360° protocol, held-out drives)",
+        "## Detection (360° protocol, held-out drives"
+        + (", synthetic world)" if source == "synthetic" else ")"),
         "",
-        "GT outside the BEV region or without a single lidar point is not counted "
+        ("The figures of this section and of the ground segmentation benchmark come from the "
+         "synthetic world (simulated drives and their exact labels); only the section on real "
+         "KITTI frames is real. " if source == "synthetic" else "")
+        + "GT outside the BEV region or without a single lidar point is not counted "
         "(see pipelines/chain.py).",
         "",
         demote(metrics.to_markdown()),
@@ -288,6 +347,7 @@ def write_report(args, settings, metrics, ground, times, pictures_written, heldo
         "",
         ground_table(ground),
         "",
+        *real,
         "## Time per stage",
         "",
         times.to_markdown(),
@@ -345,7 +405,8 @@ def main(argv: list[str] | None = None) -> int:
             written.append(args.out / "eval" / "plots" / png)
     ground_png = args.out / "ground"
     written += sorted(ground_png.glob("*.png")) if ground_png.is_dir() else []
-    report = write_report(args, settings, metrics, ground, times, written, heldout, source)
+    real = real_frames_section(args, times) if source == "synthetic" else []
+    report = write_report(args, settings, metrics, ground, times, written, heldout, source, real)
     head = chain.headline(metrics, classes[0])
     chain.write_json(args.out / "summary.json", {"headline_R40": head, "seconds": times.seconds})
     print(f"\n{classes[0]} AP (R40): " + ", ".join(
