@@ -44,6 +44,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="world and training seed")
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--steps", type=int, default=None, help="training steps (default: config)")
+    p.add_argument("--style", default="kitti", help="world style (the ablation: default)")
+    p.add_argument("--no-randomise", action="store_true", help="no domain randomisation")
+    p.add_argument("--resume", type=Path, default=None,
+                   help="continue this checkpoint's training to --steps on the same world "
+                   "(the world and shards under --out are reused)")
     p.add_argument("--dry-run", action="store_true", help="print the commands, run nothing")
     return p
 
@@ -56,11 +61,12 @@ def commands(args) -> dict[str, list[str]]:
         f"--data.train_shards={chain.shard_glob(shards)}", "--data.val_shards=null",
         f"--data.gt_database={shards / 'gt_database.parquet'}",
         f"--trainer.default_root_dir={args.out / 'train'}", f"--seed_everything={args.seed}",
-        *([] if args.steps is None else [f"--trainer.max_steps={args.steps}"]))
+        *([] if args.steps is None else [f"--trainer.max_steps={args.steps}"]),
+        *([] if args.resume is None else [f"--ckpt_path={args.resume.resolve()}"]))
     return {
         "simulate": chain.simulate_cmd(world, drives=args.drives, frames=args.frames,
                                        seed=args.seed, terrain="mixed", workers=args.workers,
-                                       style="kitti", randomise=True),
+                                       style=args.style, randomise=not args.no_randomise),
         "build shards": chain.build_cmd("synthetic", world, shards, workers=args.workers),
         "train": fit,
     }
@@ -86,6 +92,17 @@ def max_steps(config: Path, override: int | None) -> int:
     return int(chain.load_yaml(config)["trainer"]["max_steps"])
 
 
+def trained_steps(args) -> int:
+    """The steps this run trained: all of them, or those after ``--resume``'s."""
+    steps = max_steps(args.config, args.steps)
+    if args.resume is None:
+        return steps
+    import torch
+
+    return steps - int(torch.load(args.resume, map_location="cpu",
+                                  weights_only=True)["global_step"])
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     args.out = args.out.resolve()
@@ -97,13 +114,14 @@ def main(argv: list[str] | None = None) -> int:
         times = chain.StageTimes()
         if not (args.out / "world").is_dir():
             times.add("simulate", chain.run(cmds["simulate"]))
-        times.add("build shards", chain.run(cmds["build shards"]))
+        if args.resume is None:
+            times.add("build shards", chain.run(cmds["build shards"]))
         times.add("train", chain.run(cmds["train"]))
         shutil.copyfile(chain.last_checkpoint(args.out / "train"), args.out / "model.ckpt")
         n_frames = args.drives * args.frames
         per = {"sim_s_per_frame": times.seconds.get("simulate", float("nan")) / n_frames,
-               "build_s_per_frame": times.seconds["build shards"] / n_frames,
-               "train_s_per_step": times.seconds["train"] / max_steps(args.config, args.steps)}
+               "build_s_per_frame": times.seconds.get("build shards", float("nan")) / n_frames,
+               "train_s_per_step": times.seconds["train"] / trained_steps(args)}
         chain.write_json(args.out / "times.json", {"stages_s": times.seconds, **per,
                                                     "frames": n_frames, "seed": args.seed})
         print("\n" + times.to_markdown())
