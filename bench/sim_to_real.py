@@ -92,6 +92,10 @@ def max_steps(config: Path, override: int | None) -> int:
     return int(chain.load_yaml(config)["trainer"]["max_steps"])
 
 
+def _per(seconds: float | None, n: int) -> float | None:
+    return None if seconds is None else seconds / n
+
+
 def trained_steps(args) -> int:
     """The steps this run trained: all of them, or those after ``--resume``'s."""
     steps = max_steps(args.config, args.steps)
@@ -119,13 +123,14 @@ def main(argv: list[str] | None = None) -> int:
         times.add("train", chain.run(cmds["train"]))
         shutil.copyfile(chain.last_checkpoint(args.out / "train"), args.out / "model.ckpt")
         n_frames = args.drives * args.frames
-        per = {"sim_s_per_frame": times.seconds.get("simulate", float("nan")) / n_frames,
-               "build_s_per_frame": times.seconds.get("build shards", float("nan")) / n_frames,
+        # a stage this run skipped (a kept world, a resumed training) has no figure: None
+        per = {"sim_s_per_frame": _per(times.seconds.get("simulate"), n_frames),
+               "build_s_per_frame": _per(times.seconds.get("build shards"), n_frames),
                "train_s_per_step": times.seconds["train"] / trained_steps(args)}
         chain.write_json(args.out / "times.json", {"stages_s": times.seconds, **per,
                                                     "frames": n_frames, "seed": args.seed})
         print("\n" + times.to_markdown())
-        print(", ".join(f"{k} {v:.3f}" for k, v in per.items()))
+        print(", ".join(f"{k} {v:.3f}" for k, v in per.items() if v is not None))
         print(f"\nmodel: {args.out / 'model.ckpt'}")
     print("\n# evaluate on the 19 real KITTI frames (the test set):")
     for line in evaluation_commands(args.out):
