@@ -75,8 +75,8 @@ def test_real_frame_with_the_surface(kitti_training):
 
 
 def _reference_bev(points, grid, ground, slice_min_m=-0.2, slice_max_m=2.3, n_slices=5):
-    """The first bev_features, kept as the reference: a second binning in height_at, maximum.at in float64
-    fractions, the density from log1p over the whole grid."""
+    """The first bev_features, kept as the reference: a second binning in height_at,
+    maximum.at in float64 fractions, the density from log1p over the whole grid."""
     from gadet.geometry.ground import point_cells
 
     p = np.asarray(points, np.float32)
