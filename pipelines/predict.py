@@ -41,7 +41,8 @@ drive's for KITTI raw, else the identity-like default of ``gadet-train predict``
 Exit status: 0 done; 2 bad input, with one line on standard error naming the file: no
 point-cloud topic (listing the topics and schemas), an unknown point layout (listing the fields
 found), a truncated or corrupt MCAP (with the last readable message's log time; no output is
-left), a checkpoint that does not load.
+left), a KITTI object folder without ``velodyne/`` or a frame of it that does not read (file and
+line), a checkpoint that does not load, shipped weights missing from the installation.
 """
 
 from __future__ import annotations
@@ -57,8 +58,9 @@ from gadet.datasets.errors import DataFormatError
 from gadet.datasets.recordings import pose_matrix
 
 EXIT_STATUS = ("exit status: 0 done; 2 bad input (no point-cloud topic, an unknown point "
-               "layout, a truncated or corrupt MCAP, a checkpoint that does not load), with "
-               "one line on standard error naming the file")
+               "layout, a truncated or corrupt MCAP, a KITTI object folder without velodyne/ "
+               "or a frame that does not read, a checkpoint that does not load or shipped "
+               "weights that are missing), with one line on standard error naming the file")
 
 
 def build_parser() -> argparse.ArgumentParser:
