@@ -12,14 +12,13 @@ Prints each class's count and median ``(l, w, h)``.
 from __future__ import annotations
 
 import argparse
-import os
 import tarfile
 from pathlib import Path
 
 from gadet.datasets.synthetic.kitti_sizes import TABLE_PATH, derive_size_table, save_size_table
+from pipelines import chain
 
-SAMPLE_DATA = Path(os.environ.get("GADET_SAMPLE_DATA",
-                                  Path(__file__).resolve().parents[2] / "shared" / "data"))
+SAMPLE_DATA = chain.sample_data()
 
 
 def tar_label_files(tarball: Path) -> list[tuple[str, str]]:

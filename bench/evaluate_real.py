@@ -27,12 +27,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
-SAMPLE_DATA = Path(os.environ.get("GADET_SAMPLE_DATA", REPO.parent / "shared" / "data"))
+from pipelines import chain
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -56,9 +54,10 @@ def main(argv: list[str] | None = None) -> int:
 
     ckpt = args.ckpt if args.ckpt is not None else pretrained_checkpoint()
     detector = CheckpointDetector(ckpt)
+    root = chain.sample_data()
     scores = {}
     for name in args.folders:
-        folder = SAMPLE_DATA / name / "training"
+        folder = root / name / "training"
         if not folder.is_dir():
             print(f"evaluate_real.py: error: {folder}: not a folder (set GADET_SAMPLE_DATA)",
                   file=sys.stderr)
@@ -66,7 +65,7 @@ def main(argv: list[str] | None = None) -> int:
         predict_kitti_object(detector, folder, args.out / name, progress=False)
         scores[name] = score_kitti_object(args.out / name, folder, detector.classes,
                                           score_threshold=args.score_threshold)
-    ceilings = {f"{n}, labels as detections": ceiling_score(SAMPLE_DATA / n / "training")
+    ceilings = {f"{n}, labels as detections": ceiling_score(root / n / "training")
                 for n in args.folders}
     if len(scores) > 1:
         scores["all"] = pooled_score(list(scores.values()))

@@ -22,7 +22,6 @@ The protocol keeps the two real folders of the sample data apart: the 9 frames o
 from __future__ import annotations
 
 import argparse
-import os
 import shutil
 import sys
 from pathlib import Path
@@ -31,7 +30,6 @@ from pipelines import chain
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / "configs" / "sim_to_real.yaml"
-SAMPLE_DATA = Path(os.environ.get("GADET_SAMPLE_DATA", REPO.parent / "shared" / "data"))
 
 
 def fit(config: Path, shards: Path, run_dir: Path, *, steps: int, seed: int,
@@ -76,7 +74,7 @@ def main(argv: list[str] | None = None) -> int:
     if shards.exists():
         shutil.rmtree(shards)
     times.add("build shards", chain.run(chain.build_cmd(
-        "kitti-object", SAMPLE_DATA / "kitti_object", shards, workers=1)))
+        "kitti-object", chain.sample_data() / "kitti_object", shards, workers=1)))
     tuned = fit(args.config, shards, out / "fine_tuned",
                 steps=start_step(args.ckpt) + args.fine_tune_steps, seed=args.seed,
                 resume=args.ckpt.resolve(), times=times, label="fine-tune")

@@ -31,6 +31,12 @@ REPO = Path(__file__).resolve().parents[1]
 PIPELINES = REPO / "pipelines"
 
 
+def sample_data() -> Path:
+    """The real sample data folder: ``GADET_SAMPLE_DATA``, else ``../shared/data`` beside the
+    repository (as the tests find it)."""
+    return Path(os.environ.get("GADET_SAMPLE_DATA", REPO.parent / "shared" / "data"))
+
+
 @dataclass
 class StageTimes:
     """Wall seconds per named stage, in the order they ran."""

@@ -52,10 +52,7 @@ DEMO_CONFIG = chain.REPO / "configs" / "demo.yaml"
 
 def default_real_frames() -> Path | None:
     """The sample data's labelled real frames, where they are (else None)."""
-    import os
-
-    root = Path(os.environ.get("GADET_SAMPLE_DATA", chain.REPO.parent / "shared" / "data"))
-    folder = root / "kitti_object" / "training"
+    folder = chain.sample_data() / "kitti_object" / "training"
     return folder if (folder / "velodyne").is_dir() else None
 
 

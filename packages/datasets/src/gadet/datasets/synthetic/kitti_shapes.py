@@ -65,6 +65,24 @@ class _Parts:
         self.span(CYLINDER_Y, (x - r, x + r), (y - tyre, y + tyre), (0.0, 2 * r),
                   TYRE_REFLECTIVITY)
 
+    def lower_body(self, *, axle: float, r: float, tyre: float, body_w: float, sill: float,
+                   z_belt: float, ends: tuple[float, float], paint: float) -> None:
+        """Four wheels at ``x = +-axle`` inside the body, and the body under the belt line:
+        between the arches, over each wheel (arches ``r + 6 cm``), to the nose and to the tail
+        (``ends = (nose, tail)``)."""
+        arch = r + 0.06
+        y_w = body_w - tyre - 0.02
+        for x in (-axle, axle):
+            for y in (-y_w, y_w):
+                self.wheel(x, y, r, tyre)
+        yb = (-body_w, body_w)
+        self.span(BOX, (-axle + arch, axle - arch), yb, (sill, z_belt), paint)
+        for x in (-axle, axle):
+            self.span(BOX, (x - arch, x + arch), yb, (2 * r + 0.04, z_belt), paint)
+        nose, tail = ends
+        self.span(BOX, (axle + arch, nose), yb, (sill + 0.08, z_belt), paint)
+        self.span(BOX, (tail, -axle - arch), yb, (sill + 0.08, z_belt), paint)
+
     def shape(self) -> Shape:
         return make_shape(self.parts, return_probability=self.ret)
 
@@ -79,22 +97,12 @@ def kitti_car_shape(l: float, w: float, h: float, *, paint: float, semantic: int
     z_belt = 0.56 * h
     z_deck = 0.64 * h
     r = float(min(np.clip(0.21 * h, 0.27, 0.34), (z_belt - 0.1) / 2))
-    tyre = 0.1
     axle = 0.5 * l - max(0.7, 0.21 * l)
-    arch = r + 0.06
     sill = 0.22
-    y_w = body_w - tyre - 0.02
-    for x in (-axle, axle):
-        for y in (-y_w, y_w):
-            p.wheel(x, y, r, tyre)
     yb = (-body_w, body_w)
-    # lower body: between the arches, over the wheels, nose and tail
-    p.span(BOX, (-axle + arch, axle - arch), yb, (sill, z_belt), paint)
-    for x in (-axle, axle):
-        p.span(BOX, (x - arch, x + arch), yb, (2 * r + 0.04, z_belt), paint)
     nose, tail = l / 2 - 0.015, -l / 2 + 0.015  # the plates stand 1.5 cm out
-    p.span(BOX, (axle + arch, nose), yb, (sill + 0.08, z_belt), paint)
-    p.span(BOX, (tail, -axle - arch), yb, (sill + 0.08, z_belt), paint)
+    p.lower_body(axle=axle, r=r, tyre=0.1, body_w=body_w, sill=sill, z_belt=z_belt,
+                 ends=(nose, tail), paint=paint)
     x_ws, x_roof_f, x_roof_b = 0.2 * l, 0.0, -0.2 * l
     x_rw = -0.44 * l if hatchback else -0.33 * l
     cab_w = (-0.86 * body_w, 0.86 * body_w)
@@ -129,20 +137,10 @@ def kitti_van_shape(l: float, w: float, h: float, *, paint: float, semantic: int
     body_w = half_w - 0.09
     z_belt = 0.45 * h
     r = float(min(np.clip(0.16 * h, 0.3, 0.38), (z_belt - 0.1) / 2))
-    tyre = 0.11
     axle = 0.5 * l - max(0.75, 0.19 * l)
-    arch = r + 0.06
-    sill = 0.25
-    y_w = body_w - tyre - 0.02
-    for x in (-axle, axle):
-        for y in (-y_w, y_w):
-            p.wheel(x, y, r, tyre)
     yb = (-body_w, body_w)
-    p.span(BOX, (-axle + arch, axle - arch), yb, (sill, z_belt), paint)
-    for x in (-axle, axle):
-        p.span(BOX, (x - arch, x + arch), yb, (2 * r + 0.04, z_belt), paint)
-    p.span(BOX, (axle + arch, l / 2), yb, (sill + 0.08, z_belt), paint)
-    p.span(BOX, (-l / 2, -axle - arch), yb, (sill + 0.08, z_belt), paint)
+    p.lower_body(axle=axle, r=r, tyre=0.11, body_w=body_w, sill=0.25, z_belt=z_belt,
+                 ends=(l / 2, -l / 2), paint=paint)
     x_ws = 0.36 * l
     x_top = 0.2 * l
     p.span(WEDGE_FRONT, (x_ws, l / 2), yb, (z_belt, z_belt + 0.1 * h), paint)
