@@ -46,6 +46,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--steps", type=int, default=None, help="training steps (default: config)")
     p.add_argument("--style", default="kitti", help="world style (the ablation: default)")
     p.add_argument("--no-randomise", action="store_true", help="no domain randomisation")
+    p.add_argument("--roadside-clutter", action="store_true",
+                   help="hedges, porous shrubs, undergrowth and kerb-side objects in the world")
     p.add_argument("--resume", type=Path, default=None,
                    help="continue this checkpoint's training to --steps on the same world "
                    "(the world and shards under --out are reused)")
@@ -66,7 +68,8 @@ def commands(args) -> dict[str, list[str]]:
     return {
         "simulate": chain.simulate_cmd(world, drives=args.drives, frames=args.frames,
                                        seed=args.seed, terrain="mixed", workers=args.workers,
-                                       style=args.style, randomise=not args.no_randomise),
+                                       style=args.style, randomise=not args.no_randomise,
+                                       roadside_clutter=args.roadside_clutter),
         "build shards": chain.build_cmd("synthetic", world, shards, workers=args.workers),
         "train": fit,
     }

@@ -92,9 +92,11 @@ def python(script: str, *args) -> list[str]:
 
 
 def simulate_cmd(out: Path, *, drives: int, frames: int, seed: int, terrain: str = "hilly",
-                 workers: int = 2, style: str = "default", randomise: bool = False) -> list[str]:
+                 workers: int = 2, style: str = "default", randomise: bool = False,
+                 roadside_clutter: bool = False) -> list[str]:
     styled = ([] if style == "default" else ["--style", style]) + (
-        ["--randomise"] if randomise else [])
+        ["--randomise"] if randomise else []) + (
+        ["--roadside-clutter"] if roadside_clutter else [])
     return python("simulate.py", "--out", out, "--drives", drives, "--frames", frames,
                   "--terrain", terrain, "--seed", seed, "--workers", workers, *styled)
 

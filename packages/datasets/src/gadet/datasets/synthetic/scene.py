@@ -20,7 +20,8 @@ it never floats.
 
 A world style (:mod:`gadet.datasets.synthetic.style`) swaps the vehicles for the detailed ones of
 :mod:`gadet.datasets.synthetic.kitti_shapes`, draws every size from KITTI's labels, and adds
-junctions with crossing traffic (:mod:`gadet.datasets.synthetic.traffic`).
+junctions with crossing traffic (:mod:`gadet.datasets.synthetic.traffic`); with
+``roadside_clutter`` also the hard negatives of :mod:`gadet.datasets.synthetic.roadside`.
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ import numpy as np
 
 from gadet.datasets.synthetic.kitti_shapes import kitti_vehicle
 from gadet.datasets.synthetic.kitti_sizes import kitti_size_table
+from gadet.datasets.synthetic.roadside import roadside_clutter
 from gadet.datasets.synthetic.sensor import (
     BOX,
     CYLINDER_Y,
@@ -408,6 +410,10 @@ def make_world(
     if len(world.actors) >= 65536:
         raise ValueError(f"too many actors for 16-bit instance ids: {len(world.actors)}")
     static = _clutter(terrain, s_lo - 30, s_hi + 30, rng, keep_clear=junctions)
+    if style is not None and style.roadside_clutter:
+        # drawn last, so that the world without it is the same draw for draw
+        static = Primitives.concatenate([static, roadside_clutter(
+            terrain, s_lo - 30, s_hi + 30, rng, keep_clear=junctions)])
     return World(terrain=terrain, static=static, actors=world.actors, ego_speed_mps=ego_speed)
 
 

@@ -97,6 +97,9 @@ class WorldStyle:
         Largest amplitude of the ego car's pitch and roll sway.
     crossing : bool
         Place junctions with crossing traffic.
+    roadside_clutter : bool
+        Add hedges, porous shrubs, undergrowth and kerb-side objects
+        (:mod:`gadet.datasets.synthetic.roadside`): the things of a car's size that are not cars.
     randomisation : Randomisation, optional
         ``None``: every drive has the nominal rig.
     """
@@ -106,6 +109,7 @@ class WorldStyle:
     mount_height_m: float = 1.73
     ego_sway_deg: float = 0.4
     crossing: bool = True
+    roadside_clutter: bool = False
     randomisation: Randomisation | None = None
 
     def __post_init__(self) -> None:
@@ -120,20 +124,24 @@ class WorldStyle:
         return json.loads(json.dumps(dataclasses.asdict(self)))
 
 
-def kitti_style(*, randomise: bool = False) -> WorldStyle:
+def kitti_style(*, randomise: bool = False, roadside_clutter: bool = False) -> WorldStyle:
     """The ``kitti`` style, with the default :class:`Randomisation` when ``randomise``."""
-    return WorldStyle(randomisation=Randomisation() if randomise else None)
+    return WorldStyle(randomisation=Randomisation() if randomise else None,
+                      roadside_clutter=roadside_clutter)
 
 
-def make_style(name: str, *, randomise: bool = False) -> WorldStyle | None:
+def make_style(name: str, *, randomise: bool = False,
+               roadside_clutter: bool = False) -> WorldStyle | None:
     """The style called ``name`` (``default``: ``None``, the first world)."""
     if name not in STYLES:
         raise ValueError(f"unknown world style {name!r}; expected one of {STYLES}")
     if name == "default":
         if randomise:
             raise ValueError("domain randomisation needs a world style (kitti), not default")
+        if roadside_clutter:
+            raise ValueError("roadside clutter needs a world style (kitti), not default")
         return None
-    return kitti_style(randomise=randomise)
+    return kitti_style(randomise=randomise, roadside_clutter=roadside_clutter)
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,100 @@
+"""Roadside clutter (the ``kitti`` style's hard negatives): hedges, porous shrubs, undergrowth
+and kerb-side objects; off the sidewalk, clear of the label boxes, and the world without it
+unchanged."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from gadet.datasets.synthetic import make_terrain, simulate_drive
+from gadet.datasets.synthetic.intersect import ELLIPSOID
+from gadet.datasets.synthetic.roadside import (
+    CLUMP_RADIUS_M,
+    LEAF_RETURN,
+    OTHER_OBJECT,
+    VEGETATION,
+    _Collector,
+    foliage,
+    roadside_clutter,
+)
+from gadet.datasets.synthetic.scene import make_world
+from gadet.datasets.synthetic.sensor import RotatingLidar, cast
+from gadet.datasets.synthetic.style import kitti_style, make_style
+from gadet.geometry.boxes import points_in_boxes
+
+
+@pytest.fixture(scope="module", params=["urban", "hilly"])
+def terrain(request):
+    return make_terrain(request.param, s_min_m=-300, s_max_m=300, rng=np.random.default_rng(7))
+
+
+def test_clutter_off_leaves_the_world_draw_for_draw(terrain):
+    plain = make_world(terrain, duration_s=4.0, rng=np.random.default_rng(3), style=kitti_style())
+    busy = make_world(terrain, duration_s=4.0, rng=np.random.default_rng(3),
+                      style=kitti_style(roadside_clutter=True))
+    assert [(a.name, a.s0_m, a.d_m) for a in plain.actors] == [
+        (a.name, a.s0_m, a.d_m) for a in busy.actors]
+    n = len(plain.static)
+    assert len(busy.static) > n + 500
+    for f in ("kind", "center", "half", "yaw", "reflectivity", "label"):
+        np.testing.assert_array_equal(getattr(busy.static, f)[:n], getattr(plain.static, f))
+    # the plain clutter returns every hit; the leaves only some
+    np.testing.assert_array_equal(busy.static.return_probability[:n], 1.0)
+
+
+def test_clutter_stays_beyond_the_sidewalk(terrain):
+    prims = roadside_clutter(terrain, -100.0, 100.0, np.random.default_rng(1))
+    labels = set(np.unique(prims.label).tolist())
+    assert {VEGETATION, OTHER_OBJECT} <= labels <= {VEGETATION, OTHER_OBJECT, 50}
+    walk_end, _ = terrain.outer_edges()
+    _, d = terrain.road_coordinates(prims.center[:, 0], prims.center[:, 1])
+    side = (d > 0).astype(int)  # outer_edges: [right, left]
+    inner = np.abs(d) - prims.half[:, 1]
+    # 2 cm for the road's curvature within one primitive
+    assert (inner >= walk_end[side] - 0.02).all()
+    leaves = (prims.label == VEGETATION) & (prims.kind == ELLIPSOID)
+    assert (prims.half[leaves] <= CLUMP_RADIUS_M[1] + 1e-12).all()
+    ret = prims.return_probability[leaves]
+    assert ret.min() >= LEAF_RETURN[0] and ret.max() <= LEAF_RETURN[1]
+    np.testing.assert_array_equal(prims.return_probability[~leaves], 1.0)
+
+
+def _hedge_scan(terrain, fill: float):
+    out = _Collector(terrain, np.zeros(0))
+    foliage(out, np.random.default_rng(0), 20.0, 8.0, (3.0, 0.6, 0.9), fill=fill,
+            ellipsoid=False)
+    prims = out.primitives()
+    lidar = RotatingLidar(elevation_rad=np.deg2rad(np.linspace(-24.0, 2.0, 64)),
+                          azimuth_steps=1800, height_m=1.73, range_noise_m=0.0, dropout=0.0)
+    origin = np.array([0.0, 0.0, float(terrain.height(np.array(0.0), np.array(0.0))) + 1.73])
+    scan = cast(lidar, terrain, prims, origin_world=origin, yaw_rad=0.0,
+                rng=np.random.default_rng(1))
+    return scan.points[(scan.labels & 0xFFFF) == VEGETATION]
+
+
+def test_hedges_are_porous():
+    terrain = make_terrain("flat", s_min_m=-100, s_max_m=100, rng=np.random.default_rng(0))
+    dense, sparse = _hedge_scan(terrain, 0.45), _hedge_scan(terrain, 0.1)
+    assert len(dense) > 200 and len(sparse) > 50
+    # the hedge spans y 7.4..8.6: rays pass between the clumps and return from inside it,
+    # the more so the sparser the foliage
+    depth = lambda p: np.percentile(p[:, 1], 90) - np.percentile(p[:, 1], 10)  # noqa: E731
+    assert 0.2 < depth(dense) < depth(sparse) <= 1.2 + 2 * CLUMP_RADIUS_M[1]
+
+
+def test_clutter_keeps_the_label_boxes_pure():
+    frames = simulate_drive(terrain="urban", n_frames=2, seed=5, azimuth_steps=900,
+                            style=kitti_style(roadside_clutter=True))
+    sem = np.concatenate([f.point_labels & 0xFFFF for f in frames])
+    assert (sem == VEGETATION).sum() > 1000 and (sem == OTHER_OBJECT).sum() > 50
+    for f in frames:
+        inside = points_in_boxes(f.points, f.boxes).any(1)
+        clutter = np.isin(f.point_labels & 0xFFFF, [VEGETATION, OTHER_OBJECT])
+        assert (inside & clutter).sum() <= 0.01 * inside.sum()
+
+
+def test_default_style_refuses_clutter():
+    with pytest.raises(ValueError, match="roadside clutter needs a world style"):
+        make_style("default", roadside_clutter=True)
+    assert make_style("kitti", roadside_clutter=True).roadside_clutter
