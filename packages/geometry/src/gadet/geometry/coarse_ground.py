@@ -13,11 +13,18 @@ window, built from the same height map:
    that one low block (multipath under a car, a drain) does not pull a whole window down.
 3. A min filter over ``w`` x ``w`` blocks (:data:`DEFAULT_COARSE_WINDOW_M`, 9 blocks) gives the
    coarse ground of each block.
+4. With a slope ``g`` (:data:`DEFAULT_COARSE_SLOPE`), the slope-limited coarse ground: the
+   lowest of every block's coarse ground plus ``g`` times the distance to it,
+   :func:`slope_limit`. It reaches the ground past the window's edge, where the window sees
+   only the object: the far half of a truck or a wall whose foot the lidar does not see.
 
 :func:`lower_onto_coarse` then gives every surface cell that lies more than ``max_rise_m`` above
 its block's coarse ground that coarse ground's height: such a cell lies on an object (the ground
 does not rise that much within half a coarse window), and the ground beside the object is the
-best estimate of the ground under it.
+best estimate of the ground under it. Last, no cell may lie more than ``max_rise_m`` above the
+slope-limited coarse ground: the ground does not rise faster than ``g`` beyond a step of
+``max_rise_m``. A cap, not a lowering: a drop steeper than ``g`` beside the road (an embankment)
+lowers the road beside it by at most the drop less ``max_rise_m`` and the slope's allowance.
 
 Heights are the int16 codes of :mod:`gadet.geometry.ground` (its docstring): the coarse ground is
 computed exactly on codes, and decoded as the surface is, so the compiled path
@@ -29,9 +36,10 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = [
-    "COARSE_BLOCK_CELLS", "DEFAULT_COARSE_WINDOW_M", "DEFAULT_MAX_RISE_M", "close_pits",
-    "coarse_setting", "coarse_window_blocks",
+    "COARSE_BLOCK_CELLS", "DEFAULT_COARSE_WINDOW_M", "DEFAULT_MAX_RISE_M",
+    "DEFAULT_COARSE_SLOPE", "close_pits", "coarse_setting", "coarse_window_blocks",
     "coarse_ground_codes", "close_and_filter", "lower_onto_coarse", "coarse_heights",
+    "slope_caps", "slope_steps", "slope_limit",
 ]
 
 #: Cells per block edge of the coarse grid (0.4 m at 0.1 m cells).
@@ -43,6 +51,14 @@ DEFAULT_COARSE_WINDOW_M = 3.6
 #: How far the surface may rise above the coarse ground, metres, where the coarse ground is on:
 #: above a kerb (0.15 m) and the roughness of a road within 1.8 m, below a car's sill.
 DEFAULT_MAX_RISE_M = 0.3
+#: The slope limit of the coarse ground, rise per metre of distance: above the grades and
+#: banking of roads (10 % and 4 % in the synthetic hilly world), below a wall or a truck's side.
+#: The setting of least leak on long synthetic trucks (``bench/ground_trucks.py``) whose flat
+#: recall on ``kitti_object`` stays >= 99 % (BENCHMARKS.md, ground); gentler slopes cap the road
+#: beside embankments and ditches.
+DEFAULT_COARSE_SLOPE = 0.15
+#: The slope limit's empty block and the int32 code it works in: far above any height code.
+_FAR = np.int32(1 << 30)
 
 _EMPTY_BIN = np.int16(np.iinfo(np.int16).min)
 _EMPTY = np.int16(np.iinfo(np.int16).max)
@@ -65,23 +81,25 @@ def coarse_window_blocks(window_m: float, cell_size_m: float,
     return int(round(window_m / edge)) | 1
 
 
-def coarse_setting(max_rise_m: float | None, coarse_window_m: float,
-                   cell_size_m: float) -> tuple[int, int, float] | None:
-    """``(block, window_blocks, max_rise_m)`` of the coarse ground, or None when it is off
-    (``max_rise_m`` None).
+def coarse_setting(max_rise_m: float | None, coarse_window_m: float, cell_size_m: float,
+                   slope: float | None = None) -> tuple[int, int, float, float | None] | None:
+    """``(block, window_blocks, max_rise_m, slope)`` of the coarse ground, or None when it is
+    off (``max_rise_m`` None); ``slope`` None: no slope limit (step 4 of the docstring).
 
     Raises
     ------
     ValueError
-        For a negative or NaN ``max_rise_m``, or a bad ``coarse_window_m``
+        For a negative or NaN ``max_rise_m`` or ``slope``, or a bad ``coarse_window_m``
         (:func:`coarse_window_blocks`).
     """
     if max_rise_m is None:
         return None
     if not (np.isfinite(max_rise_m) and max_rise_m >= 0):
         raise ValueError(f"max_rise_m must be >= 0 and finite, got {max_rise_m}")
+    if slope is not None and not (np.isfinite(slope) and slope >= 0):
+        raise ValueError(f"coarse_slope must be >= 0 and finite, got {slope}")
     window = coarse_window_blocks(coarse_window_m, cell_size_m)
-    return COARSE_BLOCK_CELLS, window, float(max_rise_m)
+    return COARSE_BLOCK_CELLS, window, float(max_rise_m), None if slope is None else float(slope)
 
 
 def coarse_ground_codes(hmap: np.ndarray, block: int, window_blocks: int) -> np.ndarray:
@@ -137,8 +155,10 @@ def close_and_filter(blocks: np.ndarray, window_blocks: int) -> np.ndarray:
 
 
 def lower_onto_coarse(height: np.ndarray, coarse_codes: np.ndarray, block: int, *,
-                      z0: np.float32, quantum: np.float32, max_rise_m: float) -> np.ndarray:
-    """Give each cell more than ``max_rise_m`` above its block's coarse ground that height.
+                      z0: np.float32, quantum: np.float32, max_rise_m: float,
+                      slope_cap: np.ndarray | None = None) -> np.ndarray:
+    """Give each cell more than ``max_rise_m`` above its block's coarse ground that height;
+    then cap it at its block's ``slope_cap``.
 
     Parameters
     ----------
@@ -151,6 +171,8 @@ def lower_onto_coarse(height: np.ndarray, coarse_codes: np.ndarray, block: int, 
         The height codes' ``z_min`` and quantum: a shifted code ``c`` decodes to
         ``c * quantum + (z0 + 1.5 quantum)`` in float32, as the surface's codes do.
     max_rise_m : float
+    slope_cap : ndarray of the blocks' shape, float32, optional
+        :func:`slope_caps`: the slope-limited coarse ground plus ``max_rise_m``.
 
     Returns
     -------
@@ -164,6 +186,9 @@ def lower_onto_coarse(height: np.ndarray, coarse_codes: np.ndarray, block: int, 
     cell_coarse = coarse[rows[:, None], cols[None, :]]
     above = height > limit[rows[:, None], cols[None, :]]  # False where the cell is NaN
     np.copyto(height, cell_coarse, where=above)
+    if slope_cap is not None:
+        cell_cap = slope_cap[rows[:, None], cols[None, :]]
+        np.copyto(height, cell_cap, where=height > cell_cap)  # NaN stays NaN
     return height
 
 
@@ -174,6 +199,66 @@ def coarse_heights(coarse_codes: np.ndarray, *, z0: np.float32, quantum: np.floa
     coarse = np.multiply(coarse_codes, quantum, dtype=np.float32)
     coarse += z0 + np.float32(1.5) * quantum
     return coarse, coarse + np.float32(max_rise_m)
+
+
+def slope_caps(coarse_codes: np.ndarray, coarse: tuple, *, cell_size_m: float,
+               z0: np.float32, quantum: np.float32) -> np.ndarray | None:
+    """The slope-limited coarse ground plus ``max_rise_m`` (float32 heights, the blocks' shape),
+    the cap of :func:`lower_onto_coarse`; None when ``coarse`` (:func:`coarse_setting`) has no
+    slope."""
+    block, _, max_rise_m, slope = coarse
+    if slope is None:
+        return None
+    limited = slope_limit(coarse_codes, *slope_steps(slope, block * cell_size_m, quantum))
+    return coarse_heights(limited, z0=z0, quantum=quantum, max_rise_m=max_rise_m)[1]
+
+
+def slope_steps(slope: float, block_m: float, quantum: float) -> tuple[int, int]:
+    """The slope limit's rise over one block along a row or column and over one diagonal step,
+    in height codes (rounded): ``slope * block_m / quantum`` and ``sqrt(2)`` times that."""
+    step = slope * block_m / float(quantum)
+    return int(round(step)), int(round(step * np.sqrt(2.0)))
+
+
+def slope_limit(codes: np.ndarray, step: int, diagonal: int) -> np.ndarray:
+    """``out[B] = min over blocks B' of codes[B'] + cost(B', B)``: the coarse ground that rises
+    at most ``step`` per block (``diagonal`` per diagonal block) away from any block.
+
+    ``cost`` is the cheapest path of straight and diagonal steps (the 3 x 3 chamfer distance);
+    two raster passes give it exactly, since a cheapest path can be ordered into moves the first
+    pass makes (down, down-left, down-right, right) and then moves the second makes. Along a
+    row, ``x[j] = min(y[j], x[j - 1] + step)`` is a running minimum of ``y - step * j``.
+    Integer codes: the compiled path (:mod:`gadet.geometry._kernels.coarse_ground`) equals it.
+
+    Parameters
+    ----------
+    codes : ndarray of shape (b_x, b_y), int16
+        Shifted codes (:func:`coarse_ground_codes`), ``INT16_MAX`` where empty.
+    step, diagonal : int
+        :func:`slope_steps`, ``0 <= step <= diagonal <= 2 step``.
+
+    Returns
+    -------
+    ndarray of shape (b_x, b_y), int16
+        At most ``codes``; ``INT16_MAX`` where every block is empty or the cost exceeds it.
+    """
+    a = np.where(codes == _EMPTY, _FAR, codes.astype(np.int32))
+    b_x, b_y = a.shape
+    ramp = np.arange(b_y, dtype=np.int32) * np.int32(step)
+    for forward, rows in ((True, range(b_x)), (False, range(b_x - 1, -1, -1))):
+        prev = None
+        for i in rows:
+            row = a[i]
+            if prev is not None:  # from the row passed: straight and the two diagonals
+                np.minimum(row, prev + np.int32(step), out=row)
+                np.minimum(row[1:], prev[:-1] + np.int32(diagonal), out=row[1:])
+                np.minimum(row[:-1], prev[1:] + np.int32(diagonal), out=row[:-1])
+            if forward:  # along the row, left to right
+                row[:] = np.minimum.accumulate(row - ramp) + ramp
+            else:  # right to left
+                row[:] = np.minimum.accumulate((row + ramp)[::-1])[::-1] - ramp
+            prev = row
+    return np.minimum(a, np.int32(_EMPTY)).astype(np.int16)
 
 
 def close_pits(h: np.ndarray, g: np.ndarray, d: np.ndarray, e: np.ndarray) -> None:

@@ -11,7 +11,8 @@ Algorithm (``docs/design.md``, "The ground surface"):
    tops of ground cells.
    With ``max_rise_m`` (off by default), a cell more than that above the coarse ground, the same
    method on 0.4 m blocks with a wider window (:mod:`gadet.geometry.coarse_ground`), lies on an
-   object wider than the window and takes the coarse ground's height.
+   object wider than the window and takes the coarse ground's height; no cell lies more than
+   that above the coarse ground limited to a slope (``coarse_slope``).
 3. A point is ground when ``z <= surface(cell) + tolerance_m`` (:meth:`GroundSurface.is_ground`).
 4. :meth:`GroundSurface.fill` grows the valid surface into empty cells (needed for anchors).
 
@@ -46,10 +47,12 @@ import numpy as np
 
 from gadet.geometry._kernels import numba_enabled
 from gadet.geometry.coarse_ground import (
+    DEFAULT_COARSE_SLOPE,
     DEFAULT_COARSE_WINDOW_M,
     coarse_ground_codes,
     coarse_setting,
     lower_onto_coarse,
+    slope_caps,
 )
 from gadet.geometry.coarse_ground import close_pits as _fill_pits_numpy
 from gadet.geometry.fill import fill_nearest, fill_within
@@ -141,9 +144,7 @@ def _check_xyz(p: np.ndarray, what: str) -> None:
 def _xyz(points, what: str) -> np.ndarray:
     p = np.asarray(points)
     _check_xyz(p, what)
-    if p.dtype != np.float32:
-        p = p.astype(np.float32)
-    return p
+    return p if p.dtype == np.float32 else p.astype(np.float32)
 
 
 def _float_bits(x: float) -> np.uint32:
@@ -368,6 +369,7 @@ def estimate_ground_surface(
     fill_pits: bool = DEFAULT_FILL_PITS,
     max_rise_m: float | None = None,
     coarse_window_m: float = DEFAULT_COARSE_WINDOW_M,
+    coarse_slope: float | None = DEFAULT_COARSE_SLOPE,
 ) -> GroundSurface:
     """Estimate the local ground surface of one frame (paper, section 3.1).
 
@@ -391,6 +393,9 @@ def estimate_ground_surface(
         off, the paper's method.
     coarse_window_m : float
         The coarse ground's window, metres (``DEFAULT_COARSE_WINDOW_M``, 9 blocks).
+    coarse_slope : float, optional
+        With ``max_rise_m``: no cell lies more than ``max_rise_m`` above the coarse ground
+        limited to this rise per metre (``DEFAULT_COARSE_SLOPE``); None: no such cap.
 
     Returns
     -------
@@ -401,10 +406,11 @@ def estimate_ground_surface(
     ------
     ValueError
         For points not shaped (N, >=3), a NaN coordinate, a window smaller than one cell (one
-        block for ``coarse_window_m``), or a negative ``max_rise_m``.
+        block for ``coarse_window_m``), or a negative ``max_rise_m`` or ``coarse_slope``.
     """
     return _estimate(points, grid, window_m, tolerance_m=None, fill_pits=fill_pits,
-                     coarse=coarse_setting(max_rise_m, coarse_window_m, _cell(grid)))[0]
+                     coarse=coarse_setting(max_rise_m, coarse_window_m, _cell(grid),
+                                           coarse_slope))[0]
 
 
 def segment_ground(
@@ -416,6 +422,7 @@ def segment_ground(
     fill_pits: bool = DEFAULT_FILL_PITS,
     max_rise_m: float | None = None,
     coarse_window_m: float = DEFAULT_COARSE_WINDOW_M,
+    coarse_slope: float | None = DEFAULT_COARSE_SLOPE,
 ) -> tuple[GroundSurface, np.ndarray]:
     """Estimate the surface and label the points in one pass (paper, section 3.1, steps 1-3).
 
@@ -428,7 +435,8 @@ def segment_ground(
     is_ground : ndarray of shape (N,), bool
     """
     return _estimate(points, grid, window_m, tolerance_m=tolerance_m, fill_pits=fill_pits,
-                     coarse=coarse_setting(max_rise_m, coarse_window_m, _cell(grid)))
+                     coarse=coarse_setting(max_rise_m, coarse_window_m, _cell(grid),
+                                           coarse_slope))
 
 
 def _cell(grid: BevGrid | None) -> float:
@@ -482,8 +490,10 @@ def _estimate(points, grid, window_m, *, tolerance_m, fill_pits=DEFAULT_FILL_PIT
     surface = GroundSurface(grid, _decode(surf_codes, grid, empty=empty, nan_bits=work.nan_bits))
     if coarse is not None:  # cells on an object take the coarse ground; label against those
         z0, inv_q = height_codes_scale(grid)
-        lower_onto_coarse(surface.height, coarse_codes, coarse[0], z0=z0,
-                          quantum=np.float32(1.0) / inv_q, max_rise_m=coarse[2])
+        q = np.float32(1.0) / inv_q
+        cap = slope_caps(coarse_codes, coarse, cell_size_m=grid.cell_size_m, z0=z0, quantum=q)
+        lower_onto_coarse(surface.height, coarse_codes, coarse[0], z0=z0, quantum=q,
+                          max_rise_m=coarse[2], slope_cap=cap)
         if tolerance_m is None:
             return surface, None
         return surface, surface._is_ground(p, tolerance_m, compiled=False)

@@ -225,11 +225,46 @@ def window_min(src, b_x, b_y, w, rows, out):
     return 0
 
 
-def lowering_of(blocks, b_x, b_y, n_y, coarse, z0, q) -> Lowering:
+@kernel
+def _from_row(prev, row, n, step, diagonal):
+    """``row[j] = min(row[j], prev[j] + step, prev[j -+ 1] + diagonal)``, the edges apart so
+    that the middle vectorises."""
+    if n == 1:
+        row[0] = min(row[0], prev[0] + step)
+        return
+    row[0] = min(row[0], min(prev[0] + step, prev[1] + diagonal))
+    for j in range(1, n - 1):
+        v = min(prev[j] + step, min(prev[j - 1], prev[j + 1]) + diagonal)
+        row[j] = min(row[j], v)
+    row[n - 1] = min(row[n - 1], min(prev[n - 1] + step, prev[n - 2] + diagonal))
+
+
+@kernel
+def slope_limit(a, b_x, b_y, step, diagonal):
+    """``gadet.geometry.coarse_ground.slope_limit`` in place on int32 codes ``a`` (b_x * b_y,)
+    row by row (empty: a large value), the same two raster passes cell by cell."""
+    step = np.int32(step)
+    diagonal = np.int32(diagonal)
+    for i in range(b_x):  # down, down-left, down-right, then right
+        row = a[i * b_y :]
+        if i > 0:
+            _from_row(a[(i - 1) * b_y :], row, b_y, step, diagonal)
+        for j in range(1, b_y):
+            row[j] = min(row[j], row[j - 1] + step)
+    for i in range(b_x - 1, -1, -1):  # up, up-left, up-right, then left
+        row = a[i * b_y :]
+        if i + 1 < b_x:
+            _from_row(a[(i + 1) * b_y :], row, b_y, step, diagonal)
+        for j in range(b_y - 2, -1, -1):
+            row[j] = min(row[j], row[j + 1] + step)
+    return 0
+
+
+def lowering_of(blocks, b_x, b_y, n_y, coarse, z0, q, cell_size_m) -> Lowering:
     """The :class:`~gadet.geometry._kernels.records.Lowering` of the blocks' lowest tops
     (:func:`lowest_tops` or :func:`close_pits`, after the pit fill):
-    :func:`gadet.geometry.coarse_ground.lower_onto_coarse`'s coarse ground and limits, which
-    ``_kernels.ground.filter_decode`` applies as it decodes.
+    :func:`gadet.geometry.coarse_ground.lower_onto_coarse`'s coarse ground, limits and caps,
+    which ``_kernels.ground.filter_decode`` applies as it decodes.
 
     Parameters
     ----------
@@ -237,14 +272,16 @@ def lowering_of(blocks, b_x, b_y, n_y, coarse, z0, q) -> Lowering:
         The lowest tops, shifted codes, row by row; changed (closed) in place.
     b_x, b_y, n_y : int
         The coarse grid's shape and the cells per row.
-    coarse : (block, window_blocks, max_rise_m)
+    coarse : (block, window_blocks, max_rise_m, slope)
         :func:`gadet.geometry.coarse_ground.coarse_setting`.
     z0, q : float32
         The height codes' ``z_min`` and quantum.
+    cell_size_m : float
     """
-    from gadet.geometry.coarse_ground import coarse_heights
+    from gadet.geometry.coarse_ground import _EMPTY as empty
+    from gadet.geometry.coarse_ground import _FAR, coarse_heights, slope_steps
 
-    block, window_blocks, max_rise_m = coarse
+    block, window_blocks, max_rise_m, slope = coarse
     # close_and_filter: the pit fill on unshifted codes (INT16_MIN empty), then the window min
     with np.errstate(over="ignore"):
         blocks += np.int16(1)
@@ -254,5 +291,11 @@ def lowering_of(blocks, b_x, b_y, n_y, coarse, z0, q) -> Lowering:
     codes = np.empty_like(blocks)
     window_min(blocks, b_x, b_y, window_blocks, np.empty_like(blocks), codes)
     ground, limit = coarse_heights(codes, z0=z0, quantum=q, max_rise_m=max_rise_m)
-    return Lowering(block, b_y, ground, limit, np.empty(n_y, np.float32),
-                    np.empty(n_y, np.float32))
+    if slope is None:
+        cap = np.full(len(codes), np.inf, np.float32)
+    else:
+        limited = np.where(codes == empty, _FAR, codes.astype(np.int32))
+        slope_limit(limited, b_x, b_y, *slope_steps(slope, block * cell_size_m, q))
+        limited = np.minimum(limited, np.int32(empty)).astype(np.int16)
+        cap = coarse_heights(limited, z0=z0, quantum=q, max_rise_m=max_rise_m)[1]
+    return Lowering(block, b_y, ground, limit, cap, *(np.empty(n_y, np.float32) for _ in range(3)))

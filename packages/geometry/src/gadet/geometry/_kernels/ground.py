@@ -196,13 +196,15 @@ def _decode_row(acc, own, q, offset, height_out, n):
 
 @kernel
 def _decode_row_lowered(acc, own, q, offset, height_out, n, lowering):
-    """:func:`_decode_row`, then a cell above its block's limit takes its block's ground."""
+    """:func:`_decode_row`, then a cell above its block's limit takes its block's ground, and
+    one above its block's cap the cap (NaN stays NaN)."""
     nan = np.float32(np.nan)
-    ground_row, limit_row = lowering.ground_row, lowering.limit_row
+    ground_row, limit_row, cap_row = lowering.ground_row, lowering.limit_row, lowering.cap_row
     for j in range(n):
         h = np.float32(acc[j]) * q + offset
         h = nan if own[j] == _EMPTY_BIN else h
-        height_out[j] = ground_row[j] if h > limit_row[j] else h
+        h = ground_row[j] if h > limit_row[j] else h
+        height_out[j] = cap_row[j] if h > cap_row[j] else h
 
 
 @kernel(inline=True)
@@ -215,15 +217,17 @@ def _emit_row(acc, own, q, offset, height_out, n, lowering):
 
 @kernel
 def _spread_blocks(lowering, bi, n):
-    """One output row's ground and limit: block row ``bi``'s values over its cells."""
+    """One output row's ground, limit and cap: block row ``bi``'s values over its cells."""
     block = lowering.block
     ground = lowering.ground[bi * lowering.b_y :]
     limit = lowering.limit[bi * lowering.b_y :]
-    ground_row, limit_row = lowering.ground_row, lowering.limit_row
+    cap = lowering.cap[bi * lowering.b_y :]
+    ground_row, limit_row, cap_row = lowering.ground_row, lowering.limit_row, lowering.cap_row
     for u in range(block):  # cell bj * block + u of each block bj: plain strided stores
         for bj in range((n - u + block - 1) // block):
             ground_row[bj * block + u] = ground[bj]
             limit_row[bj * block + u] = limit[bj]
+            cap_row[bj * block + u] = cap[bj]
 
 
 @kernel(inline=True)
@@ -484,8 +488,8 @@ def estimate(p, grid, r, shifts, tolerance_m, pits, coarse=None):
     pits : bool
         Fill the height map's pits first
         (:func:`gadet.geometry._kernels.coarse_ground.close_pits`).
-    coarse : (block, window_blocks, max_rise_m), optional
-        Lower the surface onto the coarse ground as it is decoded
+    coarse : (block, window_blocks, max_rise_m, slope), optional
+        Lower the surface onto the coarse ground (and cap it) as it is decoded
         (:func:`gadet.geometry._kernels.coarse_ground.lowering_of`), before labelling.
 
     Returns
@@ -521,7 +525,7 @@ def estimate(p, grid, r, shifts, tolerance_m, pits, coarse=None):
         elif block:
             kc.lowest_tops(work.hmap, n_x, n_y, 0, block, work.close_rows[0], blocks)
         if block:
-            lowering = kc.lowering_of(blocks, b_x, b_y, n_y, coarse, z0, q)
+            lowering = kc.lowering_of(blocks, b_x, b_y, n_y, coarse, z0, q, grid.cell_size_m)
     cells = _surface_buffer(n_x * n_y + 1)
     cells[-1] = np.nan  # the spare cell: points outside are not ground
     height = cells[:-1].reshape(n_x, n_y)
@@ -533,7 +537,7 @@ def estimate(p, grid, r, shifts, tolerance_m, pits, coarse=None):
     return height, labels
 
 
-_NO_LOWERING = Lowering(0, 0, *(np.zeros(1, np.float32) for _ in range(4)))
+_NO_LOWERING = Lowering(0, 0, *(np.zeros(1, np.float32) for _ in range(6)))
 
 
 class _Scratch(NamedTuple):

@@ -60,16 +60,19 @@ class Labeller(NamedTuple):
 
 class Lowering(NamedTuple):
     """The coarse ground for ``_kernels.ground.filter_decode`` (``block`` 0: none): a decoded
-    cell above its block's ``limit`` takes its block's ``ground``; ``ground`` and ``limit``
-    (b_x * b_y,) float32 row by row, ``b_y`` blocks a row; ``ground_row``, ``limit_row`` (n_y,)
-    float32 scratch, one output row's values."""
+    cell above its block's ``limit`` takes its block's ``ground``, and then no more than its
+    block's ``cap`` (+inf: no cap); ``ground``, ``limit`` and ``cap`` (b_x * b_y,) float32 row
+    by row, ``b_y`` blocks a row; ``ground_row``, ``limit_row``, ``cap_row`` (n_y,) float32
+    scratch, one output row's values."""
 
     block: int
     b_y: int
     ground: np.ndarray
     limit: np.ndarray
+    cap: np.ndarray
     ground_row: np.ndarray
     limit_row: np.ndarray
+    cap_row: np.ndarray
 
 
 class FilterScratch(NamedTuple):
