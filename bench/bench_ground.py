@@ -13,7 +13,11 @@ On the 19 real KITTI object frames (``kitti_object``, 9 frames with ``planes/``,
 - beside them on ``kitti_object``: the naive numpy/scipy surface (``_reference.py``), the surface
   without numba, and the minor page faults per call;
 - the surface's window and tolerance sweeps (metrics only), chosen on ``kitti_object`` alone;
-- the coarse ground's window and rise sweep (metrics only), chosen on ``kitti_object`` alone;
+- the coarse ground's window and rise sweep without its slope limit, and its slope sweep
+  (metrics only), on ``kitti_object``; the slope is chosen there and on long synthetic trucks
+  (``bench/ground_trucks.py``);
+- the segmentation setting without the slope limit (``coarse_slope=None``, metrics only), the
+  setting before it;
 - per SemanticKITTI class, the false positives and negatives on the synthetic world;
 - the targets and whether they are met, for the surface's default (the paper's method) and for
   its segmentation setting (``SEGMENTATION``).
@@ -50,12 +54,15 @@ WINDOWS_M = (1.5, 1.9, 2.5, 3.0)
 TOLERANCES_M = (0.15, 0.25, 0.35)
 TALL_Z_BAND_M = (-6.0, 3.0)  # the hilly road drops below the default band's -3 m within 50 m
 #: The surface's segmentation setting: pits narrower than 3 cells filled, 1.7 m window, and the
-#: coarse ground (cells more than 0.3 m above it lowered onto it; gadet.geometry.coarse_ground).
+#: coarse ground (cells more than 0.3 m above it lowered onto it, and none more than 0.3 m above
+#: it limited to its default slope, 0.15 per metre; gadet.geometry.coarse_ground).
 #: The default (the library's window, no fill, no coarse ground) is the paper's method.
 SEGMENTATION = {"window_m": 1.7, "fill_pits": True, "max_rise_m": 0.3}
-#: The coarse ground's sweep on kitti_object (1.7 m window, pits filled): windows and rises.
+#: The coarse ground's sweep on kitti_object (1.7 m window, pits filled): windows and rises
+#: without the slope limit, then slopes at the chosen window and rise.
 COARSE_WINDOWS_M = (3.6, 4.4, 5.2)
 MAX_RISES_M = (0.2, 0.3, 0.4)
+COARSE_SLOPES = (None, 0.1, 0.15, 0.2, 0.3)
 #: The per-class leak target applies to classes with at least this many leak points.
 CLASS_MIN_POINTS = 100
 
@@ -145,26 +152,32 @@ def _sweep(frames, source: str) -> dict:
     return out
 
 
-def _coarse_sweep(frames, source: str) -> dict:
-    """The coarse ground's window and rise on ``frames`` (metrics only); chosen on kitti_object:
-    the least leak whose flat recall stays >= 99 %."""
+def _scores(frames, **setting) -> dict:
+    """``segment_ground(points, **setting)`` scored over ``frames``, pooled (metrics only)."""
     from gadet.datasets.evaluation.ground import GroundScores, frame_truth, score
     from gadet.geometry.ground import segment_ground
 
-    truths = [frame_truth(f) for f in frames]
-    points = [np.ascontiguousarray(f.points, dtype=np.float32) for f in frames]
+    total = GroundScores()
+    for f in frames:
+        p = np.ascontiguousarray(f.points, dtype=np.float32)
+        total = total + score(frame_truth(f), segment_ground(p, **setting)[1])
+    return total.to_dict()
+
+
+def _coarse_sweep(frames, source: str) -> dict:
+    """The coarse ground's window and rise without the slope limit, then its slope at the 3.6 m
+    window and 0.3 m rise, on ``frames`` (metrics only); chosen on kitti_object: the least leak
+    (for the slope: the least Truck leak of bench/ground_trucks.py) whose flat recall stays
+    >= 99 %."""
+    points = [(w, rise, None) for w in COARSE_WINDOWS_M for rise in MAX_RISES_M]
+    points += [(3.6, 0.3, g) for g in COARSE_SLOPES if g is not None]
     out = {}
-    for w in COARSE_WINDOWS_M:
-        for rise in MAX_RISES_M:
-            total = GroundScores()
-            for p, truth in zip(points, truths, strict=True):
-                labels = segment_ground(p, window_m=1.7, fill_pits=True, max_rise_m=rise,
-                                        coarse_window_m=w)[1]
-                total = total + score(truth, labels)
-            m = total.to_dict()
-            out[f"coarse_{w}_rise_{rise}"] = {
-                "coarse_window_m": w, "max_rise_m": rise, "source": source,
-                **{k: m[k] for k in ("leak", "flat_recall", "flat_recall_camera_fov")}}
+    for w, rise, g in points:
+        m = _scores(frames, window_m=1.7, fill_pits=True, max_rise_m=rise, coarse_window_m=w,
+                    coarse_slope=g)
+        out[f"coarse_{w}_rise_{rise}_slope_{g}"] = {
+            "coarse_window_m": w, "max_rise_m": rise, "coarse_slope": g, "source": source,
+            **{k: m[k] for k in ("leak", "flat_recall", "flat_recall_camera_fov")}}
     return out
 
 
@@ -259,6 +272,9 @@ def _entries(section: dict) -> dict:
             out["ground_surface_segmentation"] = (
                 section["segmentation"]["methods"]["ground_surface"],
                 timing.get("ground_surface_segmentation"))
+        if name == "ground_surface" and "segmentation_no_slope" in section:
+            out["ground_surface_segmentation_no_slope"] = (
+                section["segmentation_no_slope"], None)
     return out
 
 
@@ -342,11 +358,12 @@ def _markdown(report: dict) -> str:
                          f"{'yes' if v['fill_pits'] else 'no'} | "
                          + " | ".join(_pct(v[c]) for c in cols) + " |")
     lines += ["", "## Coarse ground sweep on kitti_object (1.7 m window, pits filled; metrics "
-              "only)", "", "| coarse window (m) | max rise (m) | leak | flat recall "
-              "| flat recall (camera FOV) |", "|---:|---:|---:|---:|---:|"]
+              "only)", "", "| coarse window (m) | max rise (m) | slope | leak | flat recall "
+              "| flat recall (camera FOV) |", "|---:|---:|---:|---:|---:|---:|"]
     for v in report["real"]["kitti_object"]["coarse_sweep"].values():
-        lines.append(f"| {v['coarse_window_m']} | {v['max_rise_m']} | {_pct(v['leak'])} | "
-                     f"{_pct(v['flat_recall'])} | {_pct(v['flat_recall_camera_fov'])} |")
+        lines.append(f"| {v['coarse_window_m']} | {v['max_rise_m']} | {v['coarse_slope']} | "
+                     f"{_pct(v['leak'])} | {_pct(v['flat_recall'])} | "
+                     f"{_pct(v['flat_recall_camera_fov'])} |")
     return "\n".join(lines) + "\n"
 
 
@@ -384,6 +401,7 @@ def main(argv: list[str] | None = None) -> dict:
         real[key] = {"report": _evaluate(sel, source),
                      "segmentation": _evaluate(sel, source, methods=("ground_surface",),
                                                **SEGMENTATION),
+                     "segmentation_no_slope": _scores(sel, **SEGMENTATION, coarse_slope=None),
                      "timing": _summary(runs, part)}
     real["kitti_object"]["reference"] = _reference(clouds[:n_first], args.repeats)
     real["kitti_object"]["sweep"] = _sweep(frames["kitti_object"], "kitti-object")
@@ -399,6 +417,7 @@ def main(argv: list[str] | None = None) -> dict:
     synthetic = {
         "settings": SYNTHETIC, "report": _evaluate(syn_frames, source),
         "segmentation": _evaluate(syn_frames, source, methods=("ground_surface",), **SEGMENTATION),
+        "segmentation_no_slope": _scores(syn_frames, **SEGMENTATION, coarse_slope=None),
         "timing": _summary(_timing_runs(lambda: _methods(**SEGMENTATION), syn_clouds, args.runs,
                                         args.repeats)),
         "sweep": _sweep(syn_frames, "synthetic"), "class_errors": _class_errors(syn_frames),

@@ -1,0 +1,170 @@
+#!/usr/bin/env python
+"""Ground quality on every simulated sensor and rig, and what no height tolerance can resolve.
+
+The worlds and rigs of ``bench/bench_ground_scaling.py`` (hilly seed 0, urban seed 1; each
+catalogue sensor alone and the rigs of ``configs/rigs/``), one frame each. Per rig:
+
+- precision, recall and F1 of the ground class (the grid's x/y region) and the leak, for the
+  paper's surface, the segmentation setting without the coarse ground's slope limit
+  (``coarse_slope=None``, the setting before it) and the segmentation setting
+  (``bench_ground.SEGMENTATION``);
+- the **true-ground bound**: the same scores for the labels ``z <= true ground + 0.25 m``, the
+  true ground being the simulator's terrain under each point. No method that calls ground what
+  lies within the 0.25 m tolerance of its surface does better, however exact its surface: what
+  is left is labelled objects within 0.25 m of the ground (the foot of walls, kerb-high
+  vegetation, tyres);
+- the segmentation setting's false positives by their height above the true ground (within
+  the tolerance, or above it: a surface that rides on the object) and by class.
+
+The terrain is drawn again from the drive's seed, as ``simulate_drive`` draws it first; the
+labelled ground points must lie on it (median distance <= 2 cm), or the script stops.
+
+Usage: ``python bench/ground_rigs.py [--out bench/results/ground_rigs.json]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+from bench_ground import SEGMENTATION  # noqa: I001 (bench/ is the script's folder, on sys.path)
+
+REPO = Path(__file__).resolve().parents[1]
+RIGS = REPO / "configs" / "rigs"
+WORLDS = (("hilly", 0), ("urban", 1))
+SENSORS = ("hdl64e", "vlp16", "vlp32c", "os1_128", "livox_mid40")
+RIG_FILES = ("two_vlp32c_roof", "hdl64_plus_4_vlp16", "three_livox_front")
+TOLERANCE_M = 0.25
+#: Heights above the true ground (m) of the false positives' bins.
+FP_HEIGHT_BINS_M = (0.25, 0.5)
+#: SemanticKITTI classes grouped for the false positives.
+CLASS_GROUPS = {"building": (50,), "vegetation": (70, 71), "vehicle": (10, 11, 13, 15, 16, 18, 20),
+                "person": (30, 31, 32), "other": ()}
+SETTINGS = {"paper": {}, "segmentation, no slope": {**SEGMENTATION, "coarse_slope": None},
+            "segmentation": dict(SEGMENTATION)}
+
+
+def true_ground_height(frame, kind: str, seed: int) -> np.ndarray:
+    """(N,) float64: each point's height above the simulator's terrain, metres."""
+    from gadet.datasets.semantickitti import is_ground_label
+    from gadet.datasets.synthetic.terrain import make_terrain
+
+    duration = 0.1  # one frame at 10 Hz, as simulate_drive sizes its terrain
+    terrain = make_terrain(kind, s_min_m=-450.0, s_max_m=14.0 * duration + 450.0,
+                           rng=np.random.default_rng(seed))
+    T = frame.extras["T_world_lidar"]
+    w = frame.points[:, :3].astype(np.float64) @ T[:3, :3].T + T[:3, 3]
+    h = w[:, 2] - terrain.height(w[:, 0], w[:, 1])
+    ground = is_ground_label(frame.point_labels)
+    if not np.median(np.abs(h[ground])) <= 0.02:
+        raise RuntimeError(f"{kind} seed {seed}: the labelled ground is not on the terrain drawn "
+                           "again (the simulator's draw order changed?)")
+    return h
+
+
+def _scores(pred, ground, region, leak) -> dict:
+    tp = int(np.count_nonzero(pred & ground & region))
+    fp = int(np.count_nonzero(pred & ~ground & region))
+    fn = int(np.count_nonzero(~pred & ground & region))
+    return {"precision": tp / (tp + fp) if tp + fp else None,
+            "recall": tp / (tp + fn) if tp + fn else None,
+            "f1": 2 * tp / (2 * tp + fp + fn) if tp + fp + fn else None,
+            "tp": tp, "fp": fp, "fn": fn,
+            "leak": float(np.mean(pred[leak])) if leak.any() else None}
+
+
+def _false_positives(fp, height, cls) -> dict:
+    edges = (-np.inf, *FP_HEIGHT_BINS_M, np.inf)
+    names = [f"<= {FP_HEIGHT_BINS_M[0]} m", *(f"{a}-{b} m" for a, b in
+                                               zip(FP_HEIGHT_BINS_M[:-1], FP_HEIGHT_BINS_M[1:],
+                                                   strict=True)), f"> {FP_HEIGHT_BINS_M[-1]} m"]
+    by_height = {n: int(np.count_nonzero(fp & (height > lo) & (height <= hi)))
+                 for n, lo, hi in zip(names, edges[:-1], edges[1:], strict=True)}
+    known = np.zeros(len(cls), bool)
+    by_class = {}
+    for name, ids in CLASS_GROUPS.items():
+        m = np.isin(cls, ids) if ids else ~known
+        known |= m
+        by_class[name] = {"all": int(np.count_nonzero(fp & m)),
+                          "above tolerance": int(np.count_nonzero(fp & m & (height > TOLERANCE_M)))}
+    return {"by_height_above_true_ground": by_height, "by_class": by_class}
+
+
+def evaluate_rig(frame, kind: str, seed: int) -> dict:
+    from gadet.datasets.evaluation.ground import evaluation_region_mask, leak_mask
+    from gadet.datasets.semantickitti import is_ground_label, semantic_class
+    from gadet.geometry.ground import segment_ground
+
+    height = true_ground_height(frame, kind, seed)
+    ground = is_ground_label(frame.point_labels)
+    region = evaluation_region_mask(frame.points)
+    leak = leak_mask(frame.points, frame.boxes)
+    out = {"points": len(frame.points), "settings": {}}
+    for name, kw in SETTINGS.items():
+        pred = segment_ground(frame.points, **kw)[1]
+        out["settings"][name] = _scores(pred, ground, region, leak)
+        if name == "segmentation":
+            out["false_positives"] = _false_positives(pred & ~ground & region, height,
+                                                      semantic_class(frame.point_labels))
+    out["true_ground_bound"] = _scores(height <= TOLERANCE_M, ground, region, leak)
+    return out
+
+
+def _frames():
+    from gadet.datasets.synthetic.drive import simulate_drive
+    from gadet.datasets.synthetic.rig import load_rig, single_sensor_rig
+
+    rigs = {s: single_sensor_rig(s) for s in SENSORS}
+    rigs.update({r: load_rig(RIGS / f"{r}.yaml") for r in RIG_FILES})
+    for kind, seed in WORLDS:
+        for name, rig in rigs.items():
+            yield kind, seed, name, simulate_drive(terrain=kind, n_frames=1, seed=seed, rig=rig)[0]
+
+
+def markdown(rows: dict) -> str:
+    def f(v):
+        return "-" if v is None else f"{100 * v:.1f}"
+
+    lines = ["| world / rig | paper F1 | seg., no slope F1 | seg. F1 (P) | true-ground bound "
+             "F1 (P) | seg. FP within 0.25 m of the true ground | above |",
+             "|---|---:|---:|---:|---:|---:|---:|"]
+    for key, r in rows.items():
+        s = r["settings"]
+        fp = r["false_positives"]["by_height_above_true_ground"]
+        within = fp[f"<= {FP_HEIGHT_BINS_M[0]} m"]
+        lines.append(
+            f"| {key} | {f(s['paper']['f1'])} | {f(s['segmentation, no slope']['f1'])} | "
+            f"{f(s['segmentation']['f1'])} ({f(s['segmentation']['precision'])}) | "
+            f"{f(r['true_ground_bound']['f1'])} ({f(r['true_ground_bound']['precision'])}) | "
+            f"{within:,} | {sum(fp.values()) - within:,} |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=Path, default=REPO / "bench" / "results" /
+                        "ground_rigs.json")
+    args = parser.parse_args(argv)
+    rows = {f"{kind}/{name}": evaluate_rig(frame, kind, seed)
+            for kind, seed, name, frame in _frames()}
+    report = {
+        "name": "ground_rigs",
+        "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+        "command": "python bench/ground_rigs.py " + " ".join(argv or sys.argv[1:]),
+        "load_avg_1_5_15": [round(x, 2) for x in os.getloadavg()],
+        "tolerance_m": TOLERANCE_M, "settings": SETTINGS, "rigs": rows,
+        "markdown": markdown(rows),
+    }
+    print(report["markdown"])
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(report, indent=2) + "\n")
+    return report
+
+
+if __name__ == "__main__":
+    main()
