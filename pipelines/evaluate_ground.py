@@ -53,8 +53,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--fill-pits", action="store_true",
                    help="fill the height map's pits narrower than 3 cells first")
     p.add_argument("--max-rise-m", type=float, default=None, metavar="M",
-                   help="lower surface cells more than M above the coarse ground onto it "
-                        "(default: off, the paper's method; the segmentation setting: "
+                   help="lower surface cells more than M above the coarse ground onto it, "
+                        "and cap them M above it limited to its slope (default: off, the "
+                        "paper's method; the segmentation setting: "
                         "--window-m 1.7 --fill-pits --max-rise-m 0.3)")
     p.add_argument("--png", type=Path, default=None, help="BEV PNG (default: beside --out)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
