@@ -139,3 +139,24 @@ def test_compiled_surface_with_the_slope_is_the_numpy_definition(slope):
                       compiled=True)
         np.testing.assert_array_equal(a[0].height, b[0].height)
         np.testing.assert_array_equal(a[1], b[1])
+
+
+def test_on_a_real_long_truck_the_slope_only_lowers_the_surface(shared_data):
+    # kitti_object_extra 000016: a 16.8 m truck at 28 m, whose far half no window's ground
+    # reaches; the slope-limited cap lowers the surface there and nowhere raises it
+    from gadet.datasets.evaluation.ground import leak_mask
+    from gadet.datasets.kitti.object import KittiObjectDataset
+
+    frame = KittiObjectDataset(shared_data / "kitti_object_extra", crop_fov=False)["000016"]
+    p = np.ascontiguousarray(frame.points[:, :3], np.float32)
+    setting = {"window_m": 1.7, "fill_pits": True, "max_rise_m": 0.3}
+    before, labels_before = segment_ground(p, coarse_slope=None, **setting)
+    after, labels_after = segment_ground(p, **setting)
+    valid = before.valid
+    np.testing.assert_array_equal(after.valid, valid)
+    assert (after.height[valid] <= before.height[valid]).all()
+    assert (after.height[valid] < before.height[valid]).any()
+    assert not (labels_after & ~labels_before).any()  # lower surface: no new ground points
+    truck = frame.boxes[[frame.names.index("Truck")]]
+    high = leak_mask(p, truck)
+    assert (labels_after & high).sum() < (labels_before & high).sum()

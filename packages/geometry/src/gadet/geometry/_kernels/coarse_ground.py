@@ -1,8 +1,8 @@
 """Kernels of :mod:`gadet.geometry.coarse_ground`, the same steps compiled.
 
-The pit closing of the cells (``fill_pits``) and of the blocks, the blocks' lowest tops and the
-window min, as :mod:`gadet.geometry.coarse_ground` does them in numpy;
-``_kernels.ground.filter_decode`` lowers each decoded row onto the result.
+The pit closing of the cells (``fill_pits``) and of the blocks, the blocks' lowest tops, the
+window min and the slope limit, as :mod:`gadet.geometry.coarse_ground` does them in numpy;
+``_kernels.ground.filter_decode`` lowers each decoded row onto the result and caps it.
 Integer minima and float32 comparisons: the result is the numpy code's, bit for bit
 (tests/geometry/test_coarse_ground.py).
 
