@@ -4,21 +4,34 @@
 Usage::
 
     .venv/bin/python bench/sim_to_real.py [--out runs/sim_to_real] [--drives 100] [--frames 8]
-        [--seed 0] [--workers 2] [--steps N] [--dry-run]
+        [--seed 0] [--workers 2] [--steps N] [--style kitti|default] [--no-randomise]
+        [--roadside-clutter] [--resume CKPT] [--dry-run]
 
 1. simulates ``--drives`` drives of ``--frames`` frames in the ``kitti`` world style with
    per-drive domain randomisation (``pipelines/simulate.py --style kitti --randomise``, terrain
-   ``mixed``, fixed ``--seed``);
+   ``mixed``, fixed ``--seed``; ``--roadside-clutter`` adds hedges, porous shrubs, undergrowth
+   and kerb-side objects);
 2. builds the shards and the GT database (``pipelines/build_shards.py``);
 3. trains on them alone (``pipelines/train.py fit --config configs/sim_to_real.yaml``), never on
-   a real label, and copies the last checkpoint to ``<out>/model.ckpt``;
+   a real label, and copies the last checkpoint to ``<out>/model.ckpt``; ``--resume CKPT``
+   continues that checkpoint's training (weights, optimizer, schedule) to ``--steps`` on the
+   world under ``--out`` (simulated and sharded first where missing);
 4. prints the commands that evaluate it on the 19 real KITTI frames of the sample data
    (``bench/evaluate_real.py``), beside the ``make demo`` model.
 
-It writes ``<out>/times.json`` (wall seconds per stage, seconds per simulated frame and per
-training step, start-up included) and prints them. A world already simulated under ``<out>`` is
-kept. ``--dry-run`` prints the commands without running them. The real
-frames are the test set: nothing here reads them.
+The shipped weights (``gadet.models.pretrained``) are three runs of it, 6,000 steps on the
+``kitti`` world, then 3,000 more on the same world with the roadside clutter::
+
+    python bench/sim_to_real.py --drives 50 --steps 3000
+    python bench/sim_to_real.py --drives 50 --steps 6000 --resume runs/sim_to_real/model_3000.ckpt
+    python bench/sim_to_real.py --drives 50 --steps 9000 --roadside-clutter \
+        --resume runs/sim_to_real/model_6000.ckpt --out runs/sim_to_real_roadside
+
+(``model_3000.ckpt`` and ``model_6000.ckpt`` are copies of ``<out>/model.ckpt`` after the first
+two runs.) It writes ``<out>/times.json`` (wall seconds per stage, seconds per simulated frame and
+per training step, start-up included) and prints them. A world already simulated under ``<out>``
+is kept. ``--dry-run`` prints the commands without running them. The real frames are the test
+set: nothing here reads them.
 """
 
 from __future__ import annotations
@@ -49,8 +62,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--roadside-clutter", action="store_true",
                    help="hedges, porous shrubs, undergrowth and kerb-side objects in the world")
     p.add_argument("--resume", type=Path, default=None,
-                   help="continue this checkpoint's training to --steps on the same world "
-                   "(the world and shards under --out are reused)")
+                   help="continue this checkpoint's training to --steps on the world under "
+                   "--out (simulated and sharded first where missing, then reused)")
     p.add_argument("--dry-run", action="store_true", help="print the commands, run nothing")
     return p
 
@@ -121,7 +134,7 @@ def main(argv: list[str] | None = None) -> int:
         times = chain.StageTimes()
         if not (args.out / "world").is_dir():
             times.add("simulate", chain.run(cmds["simulate"]))
-        if args.resume is None:
+        if args.resume is None or not (args.out / "shards").is_dir():
             times.add("build shards", chain.run(cmds["build shards"]))
         times.add("train", chain.run(cmds["train"]))
         shutil.copyfile(chain.last_checkpoint(args.out / "train"), args.out / "model.ckpt")

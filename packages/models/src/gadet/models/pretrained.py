@@ -1,7 +1,8 @@
 """The detector weights shipped with gadet-models.
 
 ``weights/car_sim2real.ckpt`` is a Car detector trained on the synthetic world alone (KITTI-style
-rendering with domain randomisation; never shown a real label), a Lightning checkpoint without
+rendering with domain randomisation, then the same world with roadside clutter as hard
+negatives; never shown a real label), a Lightning checkpoint without
 optimizer state that loads with ``weights_only=True``. How it was trained and what it scores on
 real KITTI frames is in BENCHMARKS.md ("Synthetic to real").
 """
