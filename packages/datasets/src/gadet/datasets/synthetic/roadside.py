@@ -7,7 +7,7 @@ The first world has only solid bushes of at most 2.2 m and long thin walls, so n
 model that a car-sized blob of points can be something else. :func:`roadside_clutter` adds:
 
 - **hedges** along the verge (2 to 14 m long, 0.5 to 1.5 m deep, 0.7 to 2.3 m high) and **shrub
-  clusters** on the verge and beyond it (1 to 4 shrubs, 0.5 to 1.6 m across, up to 2.5 m high).
+  clusters** on the verge and beyond it (1 to 4 shrubs, 1 to 3.2 m across, up to 2.5 m high).
   Foliage is porous: each is filled with small leaf clumps (ellipsoids 0.2 to 0.6 m across) at a
   random fill fraction, so rays pass between clumps and return from inside the shrub, and each
   clump returns only with its own probability (leaves give weak, partial returns);
@@ -57,9 +57,10 @@ class _Collector:
         return float(self.terrain.height(x, y).min())
 
     def put(self, kind: int, s: float, d: float, z: float, half: tuple, refl: float,
-            label: int, *, ret: float = 1.0, yaw_off: float = 0.0) -> None:
+            label: int, *, ret: float = 1.0) -> None:
+        """One primitive level with the road, its centre at ``(s, d)`` and height ``z``."""
         x, y = self.terrain.world_xy(np.array(s), np.array(d))
-        yaw = float(self.terrain.heading_at(np.array(s))) + yaw_off
+        yaw = float(self.terrain.heading_at(np.array(s)))
         self.rows.append((kind, (float(x), float(y), float(z)), tuple(map(float, half)), yaw,
                           float(refl), int(label), float(ret)))
 

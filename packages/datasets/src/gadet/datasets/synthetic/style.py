@@ -14,7 +14,9 @@ The default world (no style) is the simulator's first one, bit for bit. The ``ki
   The scan is cast level and its points and boxes are then expressed in the swayed lidar frame
   (the beam pattern itself stays level: at a fraction of a degree the difference is below the
   range noise within 50 m, and the level grid caster is many times faster than per-ray casting);
-- crossing traffic: vehicles that cross the road at junctions, on a lane of their own.
+- crossing traffic: vehicles that cross the road at junctions, on a lane of their own;
+- with ``roadside_clutter``, the hard negatives of :mod:`gadet.datasets.synthetic.roadside`:
+  porous hedges and shrubs, undergrowth and kerb-side objects.
 
 A :class:`Randomisation` adds domain randomisation over what differs between rigs and days:
 each drive draws its mount height and tilt, its beam layout (lasers dropped, spacing scaled,
