@@ -3,7 +3,8 @@
 
 Usage::
 
-    .venv/bin/python bench/cross_sensor.py [--out runs/cross_sensor] [--steps 1500] [--seed 0]
+    .venv/bin/python bench/cross_sensor.py [--out runs/cross_sensor] [--steps 2000] [--seed 0]
+        [--train-worlds 12] [--heldout-drives 4]
 
 The paper says a model trained on one Velodyne "works seamlessly" on point clouds from others.
 This bench trains the detector of ``configs/ablation.yaml`` (Car, a 100 x 32 m 360° region at
@@ -145,11 +146,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, default=REPO / "runs" / "cross_sensor")
     p.add_argument("--config", type=Path, default=CONFIG)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--train-worlds", type=int, default=6)
+    p.add_argument("--train-worlds", type=int, default=12)
     p.add_argument("--train-frames", type=int, default=12)
-    p.add_argument("--heldout-drives", type=int, default=2)
+    p.add_argument("--heldout-drives", type=int, default=4)
     p.add_argument("--heldout-frames", type=int, default=6)
-    p.add_argument("--steps", type=int, default=1500)
+    p.add_argument("--steps", type=int, default=2000)
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--result", type=Path, default=RESULT)
     args = p.parse_args(argv)
