@@ -33,6 +33,7 @@ from numba.extending import intrinsic
 
 from gadet.geometry._kernels import kernel
 from gadet.geometry._kernels.records import CodeGrid, FilterScratch, Labeller, Lookup, Lowering
+from gadet.geometry._kernels.scatter import scatter_max
 
 _EMPTY_BIN = np.int16(np.iinfo(np.int16).min)
 _EMPTY = np.int16(np.iinfo(np.int16).max)
@@ -107,24 +108,12 @@ def _chunk_cells(q, ncol, m, codes, cells, chunk_codes, zs):
 
 
 @kernel
-def _scatter_max(cells, chunk_codes, hmap, m):
-    """``hmap[cells[k]] = max(hmap[cells[k]], chunk_codes[k])`` for ``k < m``."""
-    for k in range(m):
-        # unsigned: numba's wrap-around of negative indices costs about 15 % of the loop
-        slot = np.uint64(cells[k])
-        code = chunk_codes[k]
-        # a branch-free max: successive points often share a cell, and a taken-or-not store
-        # would be mispredicted about half the time
-        h = hmap[slot]
-        hmap[slot] = code if code > h else h
-
-
-@kernel
 def bin_max(flat, ncol, codes, hmap, cell_of, z_of, chunk_codes):
     """Bin points into the int16 height map, keeping each cell's max code.
 
     The points go in chunks: the cells and codes of a chunk in one branch-free, vectorised loop
-    (with the usual 4 columns as a constant stride), then the scatter of its maxima.
+    (with the usual 4 columns as a constant stride), then the scatter of its maxima
+    (:func:`gadet.geometry._kernels.scatter.scatter_max`).
 
     Parameters
     ----------
@@ -160,7 +149,7 @@ def bin_max(flat, ncol, codes, hmap, cell_of, z_of, chunk_codes):
         else:
             bad = max(bad, _chunk_cells(flat[s * ncol :], ncol, m, codes, cells, chunk_codes,
                                         zs))
-        _scatter_max(cells, chunk_codes, hmap, m)
+        scatter_max(cells, chunk_codes, hmap, m)
     return bad
 
 
@@ -578,7 +567,7 @@ def _point_buffers(n: int) -> tuple[np.ndarray, np.ndarray]:
     if bufs is None or len(bufs[0]) < n:
         _SCRATCH.points = bufs = (np.empty(n, np.int32), np.empty(n, np.float32))
     return bufs[0][:n], bufs[1][:n]
-_CHUNK = 512  # points per chunk of bin_max: its codes stay in L1
+_CHUNK = 2048  # points per chunk of bin_max: its cells, codes and z stay in L1
 
 
 def _scratch(n_x: int, n_y: int, r: int) -> _Scratch:
