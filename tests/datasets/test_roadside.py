@@ -4,6 +4,9 @@ unchanged."""
 
 from __future__ import annotations
 
+import json
+import sys
+
 import numpy as np
 import pytest
 
@@ -98,3 +101,23 @@ def test_default_style_refuses_clutter():
     with pytest.raises(ValueError, match="roadside clutter needs a world style"):
         make_style("default", roadside_clutter=True)
     assert make_style("kitti", roadside_clutter=True).roadside_clutter
+
+
+def test_simulate_pipeline_flag(tmp_path, repo_root, capsys):
+    sys.path.insert(0, str(repo_root / "pipelines"))
+    try:
+        import chain
+        import simulate
+    finally:
+        sys.path.pop(0)
+    args = ["--drives", "1", "--frames", "1", "--terrain", "flat", "--seed", "1",
+            "--azimuth-steps", "100"]
+    assert simulate.main(["--out", str(tmp_path / "k"), *args, "--style", "kitti",
+                          "--roadside-clutter"]) == 0
+    manifest = json.loads((tmp_path / "k" / "synthetic.json").read_text())
+    assert manifest["style"]["roadside_clutter"] is True
+    assert simulate.main(["--out", str(tmp_path / "d"), *args, "--roadside-clutter"]) == 2
+    assert "roadside clutter needs a world style" in capsys.readouterr().err
+    cmd = chain.simulate_cmd(tmp_path, drives=1, frames=1, seed=0, style="kitti",
+                             roadside_clutter=True)
+    assert cmd[-3:] == ["--style", "kitti", "--roadside-clutter"]
