@@ -9,6 +9,8 @@ average when the record was written. Neither tells the host's speed at the time;
 
 from __future__ import annotations
 
+import datetime
+import json
 import os
 import platform
 import sys
@@ -62,3 +64,21 @@ def machine(**extra) -> dict:
     if "torch" in sys.modules:
         info["torch"] = sys.modules["torch"].__version__
     return {**info, **extra}
+
+
+def record_head(name: str, argv: list[str] | None) -> dict:
+    """The first entries of a record: its name, the UTC time, the command and the load average.
+
+    ``argv`` is the script's arguments (``None``: ``sys.argv[1:]``).
+    """
+    return {"name": name,
+            "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+            "command": f"python bench/{name}.py " + " ".join(argv or sys.argv[1:]),
+            "load_avg_1_5_15": [round(x, 2) for x in os.getloadavg()]}
+
+
+def write_record(path: Path, record: dict) -> None:
+    """Print the record's markdown and write it as JSON to ``path`` (folders made)."""
+    print(record["markdown"])
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(record, indent=2) + "\n")

@@ -25,14 +25,11 @@ Usage: ``python bench/ground_rigs.py [--out bench/results/ground_rigs.json]``
 from __future__ import annotations
 
 import argparse
-import datetime
-import json
-import os
-import sys
 from pathlib import Path
 
 import numpy as np
-from bench_ground import SEGMENTATION  # noqa: I001 (bench/ is the script's folder, on sys.path)
+from _machine import record_head, write_record  # noqa: I001 (bench/ is the script's folder)
+from bench_ground import SEGMENTATION
 
 REPO = Path(__file__).resolve().parents[1]
 RIGS = REPO / "configs" / "rigs"
@@ -152,17 +149,9 @@ def main(argv: list[str] | None = None) -> dict:
     args = parser.parse_args(argv)
     rows = {f"{kind}/{name}": evaluate_rig(frame, kind, seed)
             for kind, seed, name, frame in _frames()}
-    report = {
-        "name": "ground_rigs",
-        "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
-        "command": "python bench/ground_rigs.py " + " ".join(argv or sys.argv[1:]),
-        "load_avg_1_5_15": [round(x, 2) for x in os.getloadavg()],
-        "tolerance_m": TOLERANCE_M, "settings": SETTINGS, "rigs": rows,
-        "markdown": markdown(rows),
-    }
-    print(report["markdown"])
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(report, indent=2) + "\n")
+    report = {**record_head("ground_rigs", argv), "tolerance_m": TOLERANCE_M,
+              "settings": SETTINGS, "rigs": rows, "markdown": markdown(rows)}
+    write_record(args.out, report)
     return report
 
 

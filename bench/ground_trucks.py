@@ -22,14 +22,11 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import datetime
-import json
-import os
-import sys
 from pathlib import Path
 
 import numpy as np
-from bench_ground import SEGMENTATION  # noqa: I001 (bench/ is the script's folder, on sys.path)
+from _machine import record_head, write_record  # noqa: I001 (bench/ is the script's folder)
+from bench_ground import SEGMENTATION
 
 REPO = Path(__file__).resolve().parents[1]
 TERRAIN_CYCLE = ("flat", "urban", "hilly")
@@ -204,10 +201,7 @@ def main(argv: list[str] | None = None) -> dict:
     scores = score_settings(frames, settings)
     trucks = sum(n == "Truck" for f in frames for n in f.names)
     report = {
-        "name": "ground_trucks",
-        "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
-        "command": "python bench/ground_trucks.py " + " ".join(argv or sys.argv[1:]),
-        "load_avg_1_5_15": [round(x, 2) for x in os.getloadavg()],
+        **record_head("ground_trucks", argv),
         "worlds": args.worlds, "first_seed": args.seed, "truck_lengths_m": lengths,
         "trucks_seen": trucks, "settings": settings, "scores": scores,
     }
@@ -217,9 +211,7 @@ def main(argv: list[str] | None = None) -> dict:
              "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
     lines += [_row(k, v) for k, v in scores.items()]
     report["markdown"] = "\n".join(lines)
-    print(report["markdown"])
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(report, indent=2) + "\n")
+    write_record(args.out, report)
     return report
 
 

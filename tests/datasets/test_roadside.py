@@ -5,7 +5,6 @@ unchanged."""
 from __future__ import annotations
 
 import json
-import sys
 
 import numpy as np
 import pytest
@@ -103,13 +102,9 @@ def test_default_style_refuses_clutter():
     assert make_style("kitti", roadside_clutter=True).roadside_clutter
 
 
-def test_simulate_pipeline_flag(tmp_path, repo_root, capsys):
-    sys.path.insert(0, str(repo_root / "pipelines"))
-    try:
-        import chain
-        import simulate
-    finally:
-        sys.path.pop(0)
+def test_simulate_pipeline_flag(tmp_path, capsys):
+    from pipelines import chain, simulate
+
     args = ["--drives", "1", "--frames", "1", "--terrain", "flat", "--seed", "1",
             "--azimuth-steps", "100"]
     assert simulate.main(["--out", str(tmp_path / "k"), *args, "--style", "kitti",

@@ -51,18 +51,14 @@ class _Collector:
                     and near_junction(s, self.keep_clear, JUNCTION_CLEAR_M + reach_m))
 
     def ground_min(self, s: float, d: float, ds: float, dd: float) -> float:
-        """The lowest ground under a ``2 ds x 2 dd`` footprint centred at ``(s, d)``."""
-        ss, dd_ = np.meshgrid(s + np.linspace(-ds, ds, 5), d + np.linspace(-dd, dd, 5))
-        x, y = self.terrain.world_xy(ss, dd_)
-        return float(self.terrain.height(x, y).min())
+        """:meth:`Terrain.lowest_under`."""
+        return self.terrain.lowest_under(s, d, ds, dd)
 
     def put(self, kind: int, s: float, d: float, z: float, half: tuple, refl: float,
             label: int, *, ret: float = 1.0) -> None:
         """One primitive level with the road, its centre at ``(s, d)`` and height ``z``."""
-        x, y = self.terrain.world_xy(np.array(s), np.array(d))
-        yaw = float(self.terrain.heading_at(np.array(s)))
-        self.rows.append((kind, (float(x), float(y), float(z)), tuple(map(float, half)), yaw,
-                          float(refl), int(label), float(ret)))
+        self.put_many(kind, np.array([s]), np.array([d]), np.array([z]), np.array([half]),
+                      np.array([refl]), label, ret=np.array([ret]))
 
     def put_many(self, kind: int, s: np.ndarray, d: np.ndarray, z: np.ndarray,
                  half: np.ndarray, refl: np.ndarray, label: int, *, ret: np.ndarray) -> None:

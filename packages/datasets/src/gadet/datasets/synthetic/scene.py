@@ -439,10 +439,7 @@ def _clutter(terrain: Terrain, s_lo: float, s_hi: float, rng: np.random.Generato
         x, y = terrain.world_xy(np.array(s), np.array(d))
         return float(terrain.height(x, y))
 
-    def ground_min(s, d, ds, dd):
-        ss, dd_ = np.meshgrid(s + np.linspace(-ds, ds, 5), d + np.linspace(-dd, dd, 5))
-        x, y = terrain.world_xy(ss, dd_)
-        return float(terrain.height(x, y).min())
+    ground_min = terrain.lowest_under
 
     urban = terrain.kind == "urban"
     for k, side in enumerate((-1.0, 1.0)):

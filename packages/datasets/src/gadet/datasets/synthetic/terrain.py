@@ -120,6 +120,14 @@ class Terrain:
         sidewalk_end = ROAD_EDGE_M + self.sidewalk_width
         return sidewalk_end, sidewalk_end + self.verge_width
 
+    def lowest_under(self, s: float, d: float, ds: float, dd: float) -> float:
+        """The lowest ground height (m) under a ``2 ds x 2 dd`` footprint centred at road
+        coordinates ``(s, d)``, sampled on a 5 x 5 lattice: where clutter stands so that it
+        never floats."""
+        ss, dd_ = np.meshgrid(s + np.linspace(-ds, ds, 5), d + np.linspace(-dd, dd, 5))
+        x, y = self.world_xy(ss, dd_)
+        return float(self.height(x, y).min())
+
     # -- the field ---------------------------------------------------------------------------
     def height(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Ground height (m) at world points.
