@@ -72,3 +72,32 @@ def test_shifted_box_iou_is_the_hand_worked_value():
 
     a, b = np.array([_box(20, 5)]), np.array([_box(21, 5)])
     assert float(iou_bev(a, b)[0, 0]) == pytest.approx(6 / 10)
+
+
+def test_in_dontcare_is_more_than_half_of_the_detections_own_box():
+    from gadet.datasets.evaluation.recall import in_dontcare
+
+    det = np.array([[0, 0, 10, 10], [0, 0, 10, 10], [3, 3, 3, 8]], np.float64)  # areas 100, 0
+    region = np.array([[5, 0, 20, 10]], np.float64)  # holds half of the first box: not more
+    np.testing.assert_array_equal(in_dontcare(det, region), [False, False, False])
+    region = np.array([[30, 30, 40, 40], [4, 0, 20, 10]], np.float64)  # 60 % in the second
+    np.testing.assert_array_equal(in_dontcare(det, region), [True, True, False])
+    assert in_dontcare(det, np.zeros((0, 4))).tolist() == [False] * 3
+
+
+def test_an_unmatched_detection_in_a_dontcare_region_is_not_counted():
+    gt = np.array([_box(10, 0)], np.float64)
+    pred = np.array([_box(10, 0), _box(25, 12), _box(30, -10)], np.float64)  # 2 on nothing
+    bbox = np.array([[500, 150, 600, 250], [0, 200, 100, 300], [1000, 180, 1100, 260]],
+                    np.float64)
+    dontcare = np.array([[0, 190, 210, 370]], np.float64)  # holds the second detection
+    frame = RecallFrame(points=_points_in(gt[0]), gt_boxes=gt, gt_names=["Car"],
+                        pred_boxes=pred, pred_names=["Car"] * 3, pred_bbox_2d=bbox,
+                        dontcare_2d=dontcare)
+    r = region_recall([frame])
+    assert r.n_detections == 3 and r.n_unmatched == 1 and r.n_dontcare == 1
+    assert r.as_dict()["unmatched_in_dontcare"] == 1
+    # without the image boxes every unmatched detection counts
+    plain = RecallFrame(points=frame.points, gt_boxes=gt, gt_names=["Car"], pred_boxes=pred,
+                        pred_names=["Car"] * 3)
+    assert region_recall([plain]).n_unmatched == 2

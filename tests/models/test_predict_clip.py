@@ -99,3 +99,26 @@ def test_the_image_size_survives_the_shard_and_reaches_the_frame_info():
     # a DontCare row among the objects (an older shard) becomes a DontCare region, not a box
     assert info.names == ("Car",) and info.boxes.shape == (1, 7)
     np.testing.assert_array_equal(info.dontcare_2d, [[900.0, 160.0, 1000.0, 200.0]])
+
+
+def _camera_frame(calib) -> Frame:
+    return Frame(points=np.zeros((0, 4), np.float32), boxes=np.zeros((0, 7), np.float32),
+                 names=(), meta=ObjectMeta.empty(0), source="kitti-object", drive="",
+                 frame_id="000000", fov="camera", calib=calib,
+                 extras={"image_size": (1242, 375)})
+
+
+def test_a_box_cut_by_the_image_border_stays_in_the_camera_view():
+    from gadet.models.kitti_predict import camera_view_mask
+
+    frame = _camera_frame(default_calib((1242, 375)))
+    boxes = np.array([
+        BOX,  # centre u = 621 + 621 * 10 / 10 = 1242: outside; corner (12, -9) u = 1086.75: in
+        [10.0, 0.0, -1.0, 4.0, 2.0, 1.5, 0.0],  # centre u = 621: in
+        [10.0, -20.0, -1.0, 4.0, 2.0, 1.5, 0.0],  # nearest corner (12, -19): u = 1604.25, out
+        [-10.0, 0.0, -1.0, 4.0, 2.0, 1.5, 0.0],  # behind the camera
+    ])
+    np.testing.assert_array_equal(camera_view_mask(boxes, frame), [True, True, False, False])
+    # without a calibration: every box ahead
+    no_calib = _camera_frame(None)
+    np.testing.assert_array_equal(camera_view_mask(boxes, no_calib), [True, True, True, False])

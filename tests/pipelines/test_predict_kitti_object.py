@@ -4,7 +4,8 @@ The tiny detector and its reference detections come from tests/pipelines/test_pr
 ``drive`` fixture (``gadet-train predict`` on shards of the same scans). Here the scans become a
 KITTI object folder with an identity-like calibration: the camera at the lidar, looking along +x,
 a 200 px focal length in a 1242 x 375 image (144 degrees wide). With ``--fov full`` the boxes must
-be the reference's, and with the default camera view exactly those whose centre is in the image.
+be the reference's, and with the default camera view exactly those whose centre or a corner is in
+the image.
 """
 
 from dataclasses import replace
@@ -16,10 +17,18 @@ from tests.pipelines.test_predict_mcap import drive  # noqa: F401 - the shared f
 from gadet.datasets.kitti.calib import write_calib
 from gadet.datasets.kitti.labels import read_label
 from gadet.datasets.kitti.object import write_velodyne
+from gadet.geometry.boxes import corners_3d
 from gadet.models.cli import default_calib
 from pipelines.predict import main
 
 FOCAL_PX = 200.0
+
+
+def _in_image(xyz: np.ndarray) -> np.ndarray:
+    """(...,) bool for (..., 3) lidar points: in the image of :func:`_wide_calib`, where
+    ``|y| / x < 621 / f`` and ``|z| / x < 187.5 / f``."""
+    x, y, z = xyz[..., 0], xyz[..., 1], xyz[..., 2]
+    return (x > 0) & (np.abs(y) * FOCAL_PX < 621 * x) & (np.abs(z) * FOCAL_PX < 187.5 * x)
 
 
 def _wide_calib():
@@ -61,11 +70,8 @@ def test_camera_view_keeps_the_boxes_in_the_image(drive, kitti_folder, tmp_path)
                  "--ckpt_path", str(ckpt), "--no-pictures", "--no-progress"]) == 0
     kept_total = 0
     for i, ref in enumerate(tables):
-        # the camera looks along +x: a centre is in the image where |y| / x < 621 / f and
-        # |z| / x < 187.5 / f
-        x = ref[:, 0]
-        inside = ((x > 0) & (np.abs(ref[:, 1]) * FOCAL_PX < 621 * x)
-                  & (np.abs(ref[:, 2]) * FOCAL_PX < 187.5 * x))
+        centre = _in_image(ref[:, :3])
+        inside = centre | _in_image(corners_3d(ref[:, :7])).any(axis=1)
         got = np.load(out / "boxes_lidar" / f"{i:06d}.npy")
         np.testing.assert_array_equal(got, ref[inside])
         labels = read_label(out / "label_2" / f"{i:06d}.txt")
@@ -73,6 +79,24 @@ def test_camera_view_keeps_the_boxes_in_the_image(drive, kitti_folder, tmp_path)
         kept_total += int(inside.sum())
     assert 0 < kept_total < sum(len(t) for t in tables)  # the filter did something
     assert not (out / "bev").exists()
+
+
+def test_score_threshold_keeps_the_higher_scores(drive, kitti_folder, tmp_path):  # noqa: F811
+    _, ckpt, _, tables = drive
+    scores = np.concatenate([t[:, 7] for t in tables])
+    threshold = float(np.median(scores))  # half of the reference boxes, whatever they score
+    out = tmp_path / "pred"
+    assert main(["--kitti-object", str(kitti_folder), "--out", str(out), "--ckpt_path",
+                 str(ckpt), "--fov", "full", "--score-threshold", str(threshold),
+                 "--no-pictures", "--no-progress"]) == 0
+    kept = 0
+    for i, ref in enumerate(tables):
+        got = np.load(out / "boxes_lidar" / f"{i:06d}.npy")
+        np.testing.assert_array_equal(got, ref[ref[:, 7] >= threshold])
+        kept += len(got)
+    assert 0 < kept < len(scores)
+    assert main(["--kitti-object", str(kitti_folder), "--out", str(tmp_path / "o"),
+                 "--ckpt_path", str(ckpt), "--score-threshold", "1.5"]) == 2
 
 
 def test_missing_shipped_weights_name_the_path(kitti_folder, tmp_path, capsys, monkeypatch):

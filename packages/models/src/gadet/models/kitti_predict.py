@@ -64,17 +64,25 @@ class KittiPrediction:
 
 
 def camera_view_mask(boxes: np.ndarray, frame: Frame) -> np.ndarray:
-    """(K,) bool: the lidar-frame boxes whose centre projects into the frame's left image.
+    """(K,) bool: the lidar-frame boxes that reach into the frame's left image.
 
-    A frame without an image takes KITTI's most common size, :data:`DEFAULT_IMAGE_SIZE`; one
-    without a calibration keeps every box ahead (``x > 0``).
+    A box reaches in when its centre or any of its eight corners projects into the image: KITTI
+    labels the objects that the image's border cuts (truncation up to 1), and such an object's
+    centre often projects outside the image. Judged by the centre alone, a detection of a car
+    cut by the border is dropped while its label is kept. A frame without an image takes
+    KITTI's most common size, :data:`DEFAULT_IMAGE_SIZE`; one without a calibration keeps every
+    box ahead (``x > 0``).
     """
     from gadet.datasets.kitti.object import camera_fov_mask
+    from gadet.geometry.boxes import corners_3d
 
     boxes = np.asarray(boxes, np.float64).reshape(-1, 7)
     if frame.calib is None:
         return boxes[:, 0] > 0
-    return camera_fov_mask(boxes[:, :3], frame.calib, _image_size(frame))
+    k = len(boxes)
+    probes = np.concatenate([boxes[:, :3], corners_3d(boxes).reshape(-1, 3)])
+    inside = camera_fov_mask(probes, frame.calib, _image_size(frame))
+    return inside[:k] | inside[k:].reshape(k, 8).any(axis=1)
 
 
 def _image_size(frame: Frame) -> tuple[int, int]:
@@ -233,6 +241,7 @@ def score_kitti_object(predicted: str | os.PathLike, root: str | os.PathLike, cl
     """
     from gadet.datasets.evaluation.files import read_predictions
     from gadet.datasets.evaluation.recall import RecallFrame, region_recall
+    from gadet.datasets.kitti.convert import box_to_2d
     from gadet.datasets.kitti.object import KittiObjectDataset
 
     predicted = Path(predicted)
@@ -242,10 +251,16 @@ def score_kitti_object(predicted: str | os.PathLike, root: str | os.PathLike, cl
         f = dataset[fid]
         table = np.load(predicted / "boxes_lidar" / f"{fid}.npy")
         table = table[table[:, 7] >= score_threshold]
+        objects = dataset.read_objects(fid)
+        dontcare = np.array([o.bbox for o in objects if o.type == "DontCare"],
+                            np.float64).reshape(-1, 4)
+        bbox = (box_to_2d(table[:, :7], f.calib, _image_size(f)) if f.calib is not None
+                else None)
         frames.append(RecallFrame(points=f.points, gt_boxes=f.boxes, gt_names=f.names,
                                   pred_boxes=table[:, :7],
-                                  pred_names=[classes[int(c)] for c in table[:, 8]]))
-        gt.append(_within(dataset.read_objects(fid), AP_RANGE_M))
+                                  pred_names=[classes[int(c)] for c in table[:, 8]],
+                                  pred_bbox_2d=bbox, dontcare_2d=dontcare))
+        gt.append(_within(objects, AP_RANGE_M))
         rows = read_predictions(predicted / "label_2" / f"{fid}.txt")
         pred.append([o for o in _within(rows, AP_RANGE_M) if o.score >= score_threshold])
     return KittiFolderScore(recall=region_recall(frames), ap=official_ap(gt, pred),

@@ -11,7 +11,10 @@ per frame and in total, in the lidar frame (docs/design.md's box convention):
   BEV IoU >= t (no one-to-one assignment: this is recall of the objects, not AP);
 - a detection of the class in the region is **unmatched** when no box of the vehicle classes
   (``Car``, ``Van``, ``Truck``: a car detector that fires on a van is not hallucinating) overlaps
-  it with a BEV IoU >= ``unmatched_iou`` (0.3).
+  it with a BEV IoU >= ``unmatched_iou`` (0.3); where the frame gives the detections' image
+  boxes and its DontCare regions, an unmatched detection with more than half of its image box
+  inside one DontCare region is not counted (KITTI's devkit ignores such detections: the
+  annotators marked there objects they did not label, such as a parked car cut by the border).
 """
 
 from __future__ import annotations
@@ -23,7 +26,7 @@ import numpy as np
 
 from gadet.geometry.boxes import count_points_in_boxes, iou_bev
 
-__all__ = ["RecallFrame", "RecallReport", "Region", "region_recall"]
+__all__ = ["RecallFrame", "RecallReport", "Region", "in_dontcare", "region_recall"]
 
 VEHICLES = ("Car", "Van", "Truck")
 
@@ -54,6 +57,10 @@ class RecallFrame:
     gt_names : sequence of M str
     pred_boxes : ndarray of shape (K, 7)
     pred_names : sequence of K str
+    pred_bbox_2d : ndarray of shape (K, 4), optional
+        The detections' image boxes ``[left, top, right, bottom]``, pixels.
+    dontcare_2d : ndarray of shape (D, 4), optional
+        The frame's DontCare regions, the same way.
     """
 
     points: np.ndarray
@@ -61,6 +68,8 @@ class RecallFrame:
     gt_names: Sequence[str]
     pred_boxes: np.ndarray
     pred_names: Sequence[str]
+    pred_bbox_2d: np.ndarray | None = None
+    dontcare_2d: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -74,7 +83,9 @@ class RecallReport:
     found : dict of float to int
         Targets found at each IoU threshold.
     n_unmatched : int
-        Detections in the region with no vehicle under them.
+        Detections in the region with no vehicle under them, outside DontCare regions.
+    n_dontcare : int
+        Detections with no vehicle under them that lie in a DontCare region (not counted).
     """
 
     n_frames: int
@@ -82,6 +93,7 @@ class RecallReport:
     n_detections: int
     found: dict[float, int]
     n_unmatched: int
+    n_dontcare: int = 0
 
     def recall(self, iou: float) -> float:
         """Share of the targets found at ``iou`` (nan without targets)."""
@@ -94,10 +106,30 @@ class RecallReport:
     def as_dict(self) -> dict:
         out = {"frames": self.n_frames, "targets": self.n_targets,
                "detections": self.n_detections, "unmatched": self.n_unmatched,
+               "unmatched_in_dontcare": self.n_dontcare,
                "unmatched_per_frame": self.unmatched_per_frame}
         for t in sorted(self.found):
             out[f"recall_bev{round(100 * t)}"] = self.recall(t)
         return out
+
+
+def in_dontcare(bbox: np.ndarray, dontcare: np.ndarray) -> np.ndarray:
+    """(K,) bool: the image boxes (K, 4) with more than half of their area in one region (D, 4).
+
+    The devkit's test (``boxoverlap`` with criterion 0: the intersection over the detection's own
+    area, > 0.5); a box of no area is in none.
+    """
+    a = np.asarray(bbox, np.float64).reshape(-1, 4)
+    d = np.asarray(dontcare, np.float64).reshape(-1, 4)
+    if len(a) == 0 or len(d) == 0:
+        return np.zeros(len(a), bool)
+    w = np.minimum(a[:, None, 2], d[None, :, 2]) - np.maximum(a[:, None, 0], d[None, :, 0])
+    h = np.minimum(a[:, None, 3], d[None, :, 3]) - np.maximum(a[:, None, 1], d[None, :, 1])
+    inter = np.clip(w, 0, None) * np.clip(h, 0, None)
+    area = (a[:, 2] - a[:, 0]) * (a[:, 3] - a[:, 1])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        share = np.where(area[:, None] > 0, inter / area[:, None], 0.0)
+    return (share > 0.5).any(axis=1)
 
 
 def _max_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -137,7 +169,7 @@ def region_recall(
     RecallReport
     """
     found = dict.fromkeys((float(t) for t in ious), 0)
-    n_targets = n_det = n_unmatched = 0
+    n_targets = n_det = n_unmatched = n_dontcare = 0
     for f in frames:
         gt = np.asarray(f.gt_boxes, np.float64).reshape(-1, 7)
         pred = np.asarray(f.pred_boxes, np.float64).reshape(-1, 7)
@@ -153,8 +185,14 @@ def region_recall(
         for t in found:
             found[t] += int((best >= t).sum())
         vehicles = gt[np.isin(gt_names, VEHICLES)]
-        n_unmatched += int((_max_iou(pred[mine], vehicles) < unmatched_iou).sum())
+        unmatched = _max_iou(pred[mine], vehicles) < unmatched_iou
+        if f.pred_bbox_2d is not None and f.dontcare_2d is not None:
+            ignored = unmatched & in_dontcare(np.asarray(f.pred_bbox_2d).reshape(-1, 4)[mine],
+                                              f.dontcare_2d)
+            unmatched &= ~ignored
+            n_dontcare += int(ignored.sum())
+        n_unmatched += int(unmatched.sum())
         n_targets += int(target.sum())
         n_det += int(mine.sum())
     return RecallReport(n_frames=len(frames), n_targets=n_targets, n_detections=n_det,
-                        found=found, n_unmatched=n_unmatched)
+                        found=found, n_unmatched=n_unmatched, n_dontcare=n_dontcare)
