@@ -18,9 +18,10 @@ per folder and over all of them:
 - the same figures for the labels themselves as detections: on so few frames even a perfect
   detector's official AP is far below 100 (:func:`gadet.models.kitti_predict.ceiling_score`).
 
-``--score-threshold`` drops detections below it before both (default: keep what the model
-writes). It writes ``OUT/report.json`` and ``OUT/report.md`` and prints the table. The real frames
-are a test set: nothing here trains or tunes on them.
+``--score-threshold`` drops detections below it before both (default: what ``gadet-predict``
+applies, the shipped weights' operating threshold for them and 0 for any other checkpoint). It
+writes ``OUT/report.json`` and ``OUT/report.md`` and prints the table. The real frames are a test
+set: nothing here trains or tunes on them.
 """
 
 from __future__ import annotations
@@ -39,7 +40,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--name", default="model")
     p.add_argument("--folders", nargs="+", default=["kitti_object", "kitti_object_extra"])
-    p.add_argument("--score-threshold", type=float, default=0.0)
+    p.add_argument("--score-threshold", type=float, default=None)
     args = p.parse_args(argv)
 
     from gadet.models.infer import CheckpointDetector
@@ -50,10 +51,12 @@ def main(argv: list[str] | None = None) -> int:
         score_kitti_object,
         score_table,
     )
-    from gadet.models.pretrained import pretrained_checkpoint
+    from gadet.models.pretrained import default_score_threshold, pretrained_checkpoint
 
     ckpt = args.ckpt if args.ckpt is not None else pretrained_checkpoint()
-    detector = CheckpointDetector(ckpt)
+    if args.score_threshold is None:
+        args.score_threshold = default_score_threshold(ckpt)
+    detector = CheckpointDetector(ckpt, score_threshold=args.score_threshold)
     root = chain.sample_data()
     scores = {}
     for name in args.folders:
@@ -71,7 +74,7 @@ def main(argv: list[str] | None = None) -> int:
         scores["all"] = pooled_score(list(scores.values()))
         ceilings["all, labels as detections"] = pooled_score(list(ceilings.values()))
     scores.update(ceilings)
-    text = f"{args.name}: {ckpt}\n\n{score_table(scores)}"
+    text = f"{args.name}: {ckpt}, score >= {args.score_threshold:g}\n\n{score_table(scores)}"
     print(text)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "report.md").write_text(text + "\n")

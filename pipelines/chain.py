@@ -93,8 +93,9 @@ def python(script: str, *args) -> list[str]:
 
 def simulate_cmd(out: Path, *, drives: int, frames: int, seed: int, terrain: str = "hilly",
                  workers: int = 2, style: str = "default", randomise: bool = False,
-                 roadside_clutter: bool = False) -> list[str]:
+                 roadside_clutter: bool = False, layout: str | None = None) -> list[str]:
     styled = ([] if style == "default" else ["--style", style]) + (
+        [] if layout is None else ["--layout", layout]) + (
         ["--randomise"] if randomise else []) + (
         ["--roadside-clutter"] if roadside_clutter else [])
     return python("simulate.py", "--out", out, "--drives", drives, "--frames", frames,

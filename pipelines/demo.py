@@ -287,15 +287,16 @@ def real_frames_section(args, times: chain.StageTimes) -> list[str]:
         score_kitti_object,
         score_table,
     )
-    from gadet.models.pretrained import PRETRAINED_CAR
+    from gadet.models.pretrained import PRETRAINED_CAR, default_score_threshold
 
     t0 = time.perf_counter()
     models = {"this demo's model (synthetic hilly world)": args.out / "model.ckpt"}
     if PRETRAINED_CAR.is_file():
-        models["pretrained weights (synthetic, KITTI style)"] = PRETRAINED_CAR
+        models["pretrained weights (synthetic, KITTI style; score >= "
+               f"{default_score_threshold(PRETRAINED_CAR):g})"] = PRETRAINED_CAR
     rows = {}
     for k, (name, ckpt) in enumerate(models.items()):
-        detector = CheckpointDetector(ckpt)
+        detector = CheckpointDetector(ckpt, score_threshold=default_score_threshold(ckpt))
         out = args.out / "real" / f"model_{k}"
         predict_kitti_object(detector, folder, out, progress=False)
         rows[name] = score_kitti_object(out, folder, detector.classes)

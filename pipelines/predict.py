@@ -11,7 +11,10 @@ Usage::
         [--no-pictures]
 
 Without ``--ckpt_path`` the weights shipped with gadet-models are used
-(:mod:`gadet.models.pretrained`: a Car detector trained on the synthetic world alone).
+(:mod:`gadet.models.pretrained`: a Car detector trained on the synthetic world alone), at their
+operating threshold (0.65, chosen on synthetic drives they were not trained on);
+``--score-threshold T`` keeps the detections scoring at least T instead (``0`` keeps all, for an
+AP curve; a checkpoint of your own keeps all by default).
 
 ``--kitti-object`` takes a KITTI object split folder (``velodyne/``, ``calib/``, and where present
 ``image_2/``, ``label_2/``) or its parent, and writes into the folder ``--out``: ``label_2/``
@@ -75,6 +78,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the annotated MCAP to write (--kitti-object: the folder to write into)")
     p.add_argument("--ckpt_path", "--ckpt-path", type=Path, dest="ckpt_path",
                    help="a checkpoint of gadet-train fit (default: the shipped weights)")
+    p.add_argument("--score-threshold", type=float, default=None,
+                   help="drop detections scoring below it (default: the shipped weights' "
+                   "operating threshold, 0 for --ckpt_path)")
     p.add_argument("--fov", choices=("camera", "full"), default="camera",
                    help="--kitti-object: keep the boxes in the camera's view (default) or all")
     p.add_argument("--no-pictures", action="store_true",
@@ -123,12 +129,14 @@ def run(args: argparse.Namespace):
     (a :class:`~gadet.models.kitti_predict.KittiPrediction`)."""
     from gadet.datasets.shards.detections_mcap import annotate_recording
     from gadet.models.infer import CheckpointDetector
-    from gadet.models.pretrained import pretrained_checkpoint
+    from gadet.models.pretrained import default_score_threshold, pretrained_checkpoint
 
     if args.mcap is not None and not args.mcap.is_file():
         raise DataFormatError("no such MCAP file", path=args.mcap)
     ckpt = args.ckpt_path if args.ckpt_path is not None else pretrained_checkpoint()
-    detector = CheckpointDetector(ckpt, device=args.device)
+    threshold = (default_score_threshold(args.ckpt_path) if args.score_threshold is None
+                 else args.score_threshold)
+    detector = CheckpointDetector(ckpt, device=args.device, score_threshold=threshold)
     if args.kitti_object is not None:
         from gadet.models.kitti_predict import predict_kitti_object
 

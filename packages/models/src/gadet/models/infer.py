@@ -33,12 +33,19 @@ class CheckpointDetector:
     seed : int
         The data module's seed (0 by default): the RANSAC plane's per-frame rng derives from it
         and the frame's name, as in ``gadet-train predict``.
+    score_threshold : float
+        Detections scoring below it are dropped (default 0: all that the model returns, whose
+        own floor is its second stage's ``score_threshold``). The shipped weights' operating
+        threshold is :func:`gadet.models.pretrained.default_score_threshold`.
     """
 
-    def __init__(self, ckpt_path: str | os.PathLike, *, device: str = "cpu", seed: int = 0):
+    def __init__(self, ckpt_path: str | os.PathLike, *, device: str = "cpu", seed: int = 0,
+                 score_threshold: float = 0.0):
         from gadet.models.data.encoder import FrameEncoder
         from gadet.models.lit import GroundAwareDetector
 
+        if not 0.0 <= score_threshold < 1.0:
+            raise ValueError(f"score_threshold must be in [0, 1), got {score_threshold}")
         try:
             module = GroundAwareDetector.load_from_checkpoint(
                 str(ckpt_path), map_location=device, weights_only=True)
@@ -48,6 +55,7 @@ class CheckpointDetector:
         self.module = module.eval()
         self.device = torch.device(device)
         self.seed = int(seed)
+        self.score_threshold = float(score_threshold)
         self.encoder = FrameEncoder(module.transform_settings, seed=seed)
         self.classes: tuple[str, ...] = tuple(module.classes)
 
@@ -92,6 +100,8 @@ class CheckpointDetector:
         batch = collate([encoded]).to(self.device)
         (det,) = self.module(batch)
         boxes, scores, labels = det.numpy()
+        keep = scores >= self.score_threshold
+        boxes, scores, labels = boxes[keep], scores[keep], labels[keep]
         return CloudDetections(boxes=boxes, scores=scores,
                                names=tuple(self.classes[int(c)] for c in labels),
                                ground=self.ground_layer(model))

@@ -5,6 +5,13 @@ rendering with domain randomisation, then the same world with roadside clutter a
 negatives; never shown a real label), a Lightning checkpoint without
 optimizer state that loads with ``weights_only=True``. How it was trained and what it scores on
 real KITTI frames is in BENCHMARKS.md ("Synthetic to real").
+
+Its operating threshold, :data:`OPERATING_THRESHOLD`, is chosen on synthetic drives it was not
+trained on (``bench/operating_point.py``), never on real frames: the lowest score, on a 0.05
+grid, at which those drives show at most :data:`UNMATCHED_BUDGET` detections a frame with no
+vehicle under them, which keeps the most recall within that budget. ``gadet-predict`` applies
+it to the shipped weights by default (``--score-threshold 0`` writes everything, for an AP
+curve); other checkpoints keep all that they return.
 """
 
 from __future__ import annotations
@@ -12,10 +19,30 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-__all__ = ["KEPT_KEYS", "PRETRAINED_CAR", "pretrained_checkpoint", "strip_checkpoint"]
+__all__ = ["KEPT_KEYS", "OPERATING_THRESHOLD", "PRETRAINED_CAR", "UNMATCHED_BUDGET",
+           "default_score_threshold", "pretrained_checkpoint", "strip_checkpoint"]
 
 #: The shipped Car detector (inside the installed package).
 PRETRAINED_CAR = Path(__file__).with_name("weights") / "car_sim2real.ckpt"
+
+#: Detections a frame with no vehicle under them that the operating threshold allows on the
+#: held-out synthetic drives (Cars 0-40 m ahead and within 16 m to each side).
+UNMATCHED_BUDGET = 0.3
+
+#: The shipped weights' operating threshold (``bench/results/operating_point.json``).
+OPERATING_THRESHOLD = 0.65
+
+
+def default_score_threshold(ckpt_path: str | os.PathLike | None) -> float:
+    """The score threshold a checkpoint predicts with by default.
+
+    :data:`OPERATING_THRESHOLD` for the shipped weights (``None`` or their path), 0 for any
+    other checkpoint (its own second-stage floor applies).
+    """
+    if ckpt_path is None:
+        return OPERATING_THRESHOLD
+    same = Path(ckpt_path).resolve() == PRETRAINED_CAR.resolve()
+    return OPERATING_THRESHOLD if same else 0.0
 
 
 def pretrained_checkpoint() -> Path:
