@@ -13,8 +13,9 @@ scan of a KITTI object split folder (``velodyne/``, ``calib/``, and where presen
   their scores and, where the folder has labels, the ground truth in green.
 
 The detector sees the whole scan (it was trained on 360° frames); with ``fov="camera"``
-(default) only the boxes whose centre projects into the left colour image are kept, since
-KITTI's labels cover only that view and its evaluation counts any other box as a false positive.
+(default) only the boxes that reach into the left colour image (centre or a corner,
+:func:`camera_view_mask`) are kept, since KITTI's labels cover only that view and its evaluation
+counts any other box as a false positive.
 
 :func:`score_kitti_object` then scores a labelled folder the way a user first looks at a model on
 new data: recall of the visible Cars and unmatched boxes in the region ahead, and the official AP
