@@ -5,12 +5,12 @@ Usage::
 
     .venv/bin/python bench/sim_to_real.py [--out runs/sim_to_real] [--drives 100] [--frames 8]
         [--seed 0] [--workers 2] [--steps N] [--style kitti|default] [--no-randomise]
-        [--roadside-clutter] [--resume CKPT] [--dry-run]
+        [--roadside-clutter] [--kitti-parking] [--resume CKPT] [--dry-run]
 
 1. simulates ``--drives`` drives of ``--frames`` frames in the ``kitti`` world style with
    per-drive domain randomisation (``pipelines/simulate.py --style kitti --randomise``, terrain
    ``mixed``, fixed ``--seed``; ``--roadside-clutter`` adds hedges, porous shrubs, undergrowth
-   and kerb-side objects);
+   and kerb-side objects, ``--kitti-parking`` parks rows with KITTI's gaps between neighbours);
 2. builds the shards and the GT database (``pipelines/build_shards.py``);
 3. trains on them alone (``pipelines/train.py fit --config configs/sim_to_real.yaml``), never on
    a real label, and copies the last checkpoint to ``<out>/model.ckpt``; ``--resume CKPT``
@@ -61,6 +61,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-randomise", action="store_true", help="no domain randomisation")
     p.add_argument("--roadside-clutter", action="store_true",
                    help="hedges, porous shrubs, undergrowth and kerb-side objects in the world")
+    p.add_argument("--kitti-parking", action="store_true",
+                   help="parked rows with KITTI's gaps between neighbours in the world")
     p.add_argument("--resume", type=Path, default=None,
                    help="continue this checkpoint's training to --steps on the world under "
                    "--out (simulated and sharded first where missing, then reused)")
@@ -82,7 +84,8 @@ def commands(args) -> dict[str, list[str]]:
         "simulate": chain.simulate_cmd(world, drives=args.drives, frames=args.frames,
                                        seed=args.seed, terrain="mixed", workers=args.workers,
                                        style=args.style, randomise=not args.no_randomise,
-                                       roadside_clutter=args.roadside_clutter),
+                                       roadside_clutter=args.roadside_clutter,
+                                       kitti_parking=args.kitti_parking),
         "build shards": chain.build_cmd("synthetic", world, shards, workers=args.workers),
         "train": fit,
     }

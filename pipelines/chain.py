@@ -93,11 +93,13 @@ def python(script: str, *args) -> list[str]:
 
 def simulate_cmd(out: Path, *, drives: int, frames: int, seed: int, terrain: str = "hilly",
                  workers: int = 2, style: str = "default", randomise: bool = False,
-                 roadside_clutter: bool = False, layout: str | None = None) -> list[str]:
+                 roadside_clutter: bool = False, layout: str | None = None,
+                 kitti_parking: bool = False) -> list[str]:
     styled = ([] if style == "default" else ["--style", style]) + (
         [] if layout is None else ["--layout", layout]) + (
         ["--randomise"] if randomise else []) + (
-        ["--roadside-clutter"] if roadside_clutter else [])
+        ["--roadside-clutter"] if roadside_clutter else []) + (
+        ["--kitti-parking"] if kitti_parking else [])
     return python("simulate.py", "--out", out, "--drives", drives, "--frames", frames,
                   "--terrain", terrain, "--seed", seed, "--workers", workers, *styled)
 

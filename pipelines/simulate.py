@@ -7,7 +7,7 @@ Usage::
         --terrain hilly --seed 0 [--layout kitti-raw|kitti-object] [--workers 2] \
         [--azimuth-steps 2000] [--bev-png docs/synthetic_bev.png] \
         [--sensor vlp16|vlp32c|hdl64e|os1_128|livox_mid40 | --rig configs/rigs/two_vlp32c_roof.yaml]
-        [--style default|kitti [--randomise] [--roadside-clutter]]
+        [--style default|kitti [--randomise] [--roadside-clutter] [--kitti-parking]]
 
 ``kitti-raw`` writes ``<out>/2030_01_01/2030_01_01_drive_<nnnn>_sync/`` drives in the raw
 devkit's layout (read them with ``gadet.datasets.kitti.raw.KittiRawDrive(out, "2030_01_01",
@@ -34,8 +34,10 @@ or ``--rig``) the HDL-64E's two laser blocks, a KITTI-like intensity and dropout
 car's pitch and roll. ``--randomise`` adds per-drive domain randomisation (mount height and
 tilt, beams, intensity scale, noise, object density), seeded by ``--seed``.
 ``--roadside-clutter`` adds hedges, porous shrubs, undergrowth and kerb-side objects, the things
-of a car's size that are not cars (``gadet.datasets.synthetic.roadside``). The default style is
-the first world, unchanged.
+of a car's size that are not cars (``gadet.datasets.synthetic.roadside``). ``--kitti-parking``
+parks the cars of each row bumper to bumper with the gaps between neighbours in KITTI's labels
+(``gadet.datasets.synthetic.kitti_gaps``) instead of one car per 5.9 m slot. The default style
+is the first world, unchanged.
 """
 
 from __future__ import annotations
@@ -80,6 +82,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="per-drive domain randomisation of the style's rig and density")
     p.add_argument("--roadside-clutter", action="store_true",
                    help="hedges, porous shrubs, undergrowth and kerb-side objects (kitti style)")
+    p.add_argument("--kitti-parking", action="store_true",
+                   help="parked rows with KITTI's gaps between neighbours (kitti style)")
     p.add_argument("--bev-png", type=Path, default=None,
                    help="save a BEV of the first frame, read back through the KITTI reader")
     return p
@@ -105,7 +109,8 @@ def main(argv: list[str] | None = None) -> int:
         else:
             rig = None
         style = make_style(args.style, randomise=args.randomise,
-                           roadside_clutter=args.roadside_clutter)
+                           roadside_clutter=args.roadside_clutter,
+                           kitti_parking=args.kitti_parking)
         written = simulate_dataset(
             args.out, drives=args.drives, frames=args.frames, terrain=args.terrain,
             seed=args.seed, layout=args.layout, workers=args.workers,

@@ -26,10 +26,12 @@ junctions with crossing traffic (:mod:`gadet.datasets.synthetic.traffic`); with
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
 
+from gadet.datasets.synthetic.kitti_gaps import kitti_gap_table
 from gadet.datasets.synthetic.kitti_shapes import kitti_vehicle
 from gadet.datasets.synthetic.kitti_sizes import kitti_size_table
 from gadet.datasets.synthetic.roadside import roadside_clutter
@@ -308,6 +310,43 @@ def _fill_strip(
     return centres
 
 
+PARKING_SLOT_M = 5.9
+
+
+def _parked(rng: np.random.Generator, style: WorldStyle | None) -> tuple[str, Shape]:
+    name = "Van" if rng.random() < 0.15 else "Car"
+    return name, _vehicle(name, rng, style, max_length_m=6.4)
+
+
+def _slot_row(s_lo, s_hi, rng, style, *, occupancy: float) -> Iterator[tuple[str, Shape, float]]:
+    """A parking row of 5.9 m slots 0.6 to 5 m apart: ``(class, shape, centre station)``.
+
+    A generator: each vehicle is drawn when the caller asks for it, after the caller's draws
+    for the one before (the first world's draw order)."""
+    for c in _fill_strip(s_lo, s_hi, rng, gap=(0.6, 5.0), occupancy=occupancy,
+                         length=PARKING_SLOT_M):
+        yield (*_parked(rng, style), c)
+
+
+def _kitti_row(s_lo, s_hi, rng, style, *, occupancy: float) -> Iterator[tuple[str, Shape, float]]:
+    """A parking row bumper to bumper, KITTI's gaps between neighbours
+    (:func:`~gadet.datasets.synthetic.kitti_gaps.kitti_gap_table`); a place is taken with
+    probability ``occupancy``, an empty one is a slot of :data:`PARKING_SLOT_M`."""
+    gaps = kitti_gap_table()
+    s = s_lo + rng.uniform(0.0, PARKING_SLOT_M)
+    while s < s_hi:
+        if rng.random() >= occupancy:
+            s += PARKING_SLOT_M
+            continue
+        name, shape = _parked(rng, style)
+        lo, hi = shape.bounds()
+        length = float(hi[0] - lo[0])
+        if s + length > s_hi:
+            return
+        yield name, shape, s + length / 2
+        s += length + gaps.draw(rng)
+
+
 # ------------------------------------------------------------------------------------ world
 
 def make_world(
@@ -362,10 +401,10 @@ def make_world(
                 speed, facing)
     # parking lanes
     for side in (-1.0, 1.0):
-        for c in _fill_strip(s_lo, s_hi, rng, gap=(0.6, 5.0), occupancy=0.55 * density,
-                             length=5.9):
-            name = "Van" if rng.random() < 0.15 else "Car"
-            shape = _vehicle(name, rng, style, max_length_m=6.4)
+        row = (_kitti_row(s_lo, s_hi, rng, style, occupancy=0.55 * density)
+               if style is not None and style.kitti_parking
+               else _slot_row(s_lo, s_hi, rng, style, occupancy=0.55 * density))
+        for name, shape, c in row:
             if near_junction(c, junctions, JUNCTION_CLEAR_M):
                 continue
             w = shape.bounds()[1][1] - shape.bounds()[0][1]

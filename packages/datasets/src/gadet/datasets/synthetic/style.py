@@ -16,7 +16,9 @@ The default world (no style) is the simulator's first one, bit for bit. The ``ki
   range noise within 50 m, and the level grid caster is many times faster than per-ray casting);
 - crossing traffic: vehicles that cross the road at junctions, on a lane of their own;
 - with ``roadside_clutter``, the hard negatives of :mod:`gadet.datasets.synthetic.roadside`:
-  porous hedges and shrubs, undergrowth and kerb-side objects.
+  porous hedges and shrubs, undergrowth and kerb-side objects;
+- with ``kitti_parking``, parked cars bumper to bumper with the gaps between neighbours in
+  KITTI's labels (:mod:`gadet.datasets.synthetic.kitti_gaps`) instead of fixed 5.9 m slots.
 
 A :class:`Randomisation` adds domain randomisation over what differs between rigs and days:
 each drive draws its mount height and tilt, its beam layout (lasers dropped, spacing scaled,
@@ -102,6 +104,10 @@ class WorldStyle:
     roadside_clutter : bool
         Add hedges, porous shrubs, undergrowth and kerb-side objects
         (:mod:`gadet.datasets.synthetic.roadside`): the things of a car's size that are not cars.
+    kitti_parking : bool
+        Park the cars of each row with KITTI's gaps between neighbours
+        (:mod:`gadet.datasets.synthetic.kitti_gaps`; a quarter under 1.6 m) instead of one car
+        per 5.9 m slot (2 to 7 m apart).
     randomisation : Randomisation, optional
         ``None``: every drive has the nominal rig.
     """
@@ -112,6 +118,7 @@ class WorldStyle:
     ego_sway_deg: float = 0.4
     crossing: bool = True
     roadside_clutter: bool = False
+    kitti_parking: bool = False
     randomisation: Randomisation | None = None
 
     def __post_init__(self) -> None:
@@ -126,14 +133,15 @@ class WorldStyle:
         return json.loads(json.dumps(dataclasses.asdict(self)))
 
 
-def kitti_style(*, randomise: bool = False, roadside_clutter: bool = False) -> WorldStyle:
+def kitti_style(*, randomise: bool = False, roadside_clutter: bool = False,
+                kitti_parking: bool = False) -> WorldStyle:
     """The ``kitti`` style, with the default :class:`Randomisation` when ``randomise``."""
     return WorldStyle(randomisation=Randomisation() if randomise else None,
-                      roadside_clutter=roadside_clutter)
+                      roadside_clutter=roadside_clutter, kitti_parking=kitti_parking)
 
 
-def make_style(name: str, *, randomise: bool = False,
-               roadside_clutter: bool = False) -> WorldStyle | None:
+def make_style(name: str, *, randomise: bool = False, roadside_clutter: bool = False,
+               kitti_parking: bool = False) -> WorldStyle | None:
     """The style called ``name`` (``default``: ``None``, the first world)."""
     if name not in STYLES:
         raise ValueError(f"unknown world style {name!r}; expected one of {STYLES}")
@@ -142,8 +150,11 @@ def make_style(name: str, *, randomise: bool = False,
             raise ValueError("domain randomisation needs a world style (kitti), not default")
         if roadside_clutter:
             raise ValueError("roadside clutter needs a world style (kitti), not default")
+        if kitti_parking:
+            raise ValueError("KITTI's parking gaps need a world style (kitti), not default")
         return None
-    return kitti_style(randomise=randomise, roadside_clutter=roadside_clutter)
+    return kitti_style(randomise=randomise, roadside_clutter=roadside_clutter,
+                       kitti_parking=kitti_parking)
 
 
 @dataclass(frozen=True)
