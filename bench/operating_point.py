@@ -4,12 +4,12 @@
 Usage::
 
     .venv/bin/python bench/operating_point.py [--ckpt CKPT] [--out runs/operating_point]
-        [--drives 24] [--frames 4] [--seed 777] [--budget 0.3]
+        [--drives 24] [--frames 4] [--seed 777] [--budget 0.3] [--kitti-parking]
 
 1. simulates ``--drives`` held-out drives of the world the shipped weights were trained on last
-   (``kitti`` style, domain randomisation, roadside clutter, terrain ``mixed``) with a seed of
-   their own (the training drives' seeds derive from seed 0; ``drive_seed``), in the KITTI
-   object layout;
+   (``kitti`` style, domain randomisation, roadside clutter, terrain ``mixed``; with
+   ``--kitti-parking``, KITTI's gaps between parked cars) with a seed of their own (the training
+   drives' seeds derive from seed 0; ``drive_seed``), in the KITTI object layout;
 2. runs the checkpoint on them with no threshold (``gadet.models.kitti_predict``, camera view);
 3. for each threshold on a 0.05 grid from 0.05 to 0.95, scores what is left as
    ``bench/evaluate_real.py`` scores real frames: recall at BEV IoU 0.5 and 0.7 of the Cars with
@@ -49,6 +49,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=777, help="the held-out world's seed")
     p.add_argument("--budget", type=float, default=0.3,
                    help="unmatched detections per frame allowed")
+    p.add_argument("--kitti-parking", action="store_true",
+                   help="the held-out world parks its rows with KITTI's gaps")
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--record", type=Path,
                    default=REPO / "bench" / "results" / "operating_point.json")
@@ -98,7 +100,7 @@ def run(args, work: Path) -> dict:
         chain.run(chain.simulate_cmd(world, drives=args.drives, frames=args.frames,
                                      seed=args.seed, terrain="mixed", workers=args.workers,
                                      style="kitti", randomise=True, roadside_clutter=True,
-                                     layout="kitti-object"))
+                                     kitti_parking=args.kitti_parking, layout="kitti-object"))
     ckpt = args.ckpt if args.ckpt is not None else pretrained_checkpoint()
     detector = CheckpointDetector(ckpt)  # no threshold: the sweep applies each
     root = world / "training"
@@ -109,7 +111,7 @@ def run(args, work: Path) -> dict:
     return {**record_head("operating_point", sys.argv[1:]), "ckpt": str(ckpt),
             "world": {"drives": args.drives, "frames": args.frames, "seed": args.seed,
                       "style": "kitti", "randomise": True, "roadside_clutter": True,
-                      "terrain": "mixed"},
+                      "kitti_parking": args.kitti_parking, "terrain": "mixed"},
             "frames": full.n_frames, "cars": full.n_targets, "budget": args.budget,
             "chosen_threshold": chosen, "rows": rows,
             "markdown": markdown(rows, chosen, full.n_frames, full.n_targets)}
