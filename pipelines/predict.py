@@ -134,9 +134,9 @@ def run(args: argparse.Namespace):
     if args.mcap is not None and not args.mcap.is_file():
         raise DataFormatError("no such MCAP file", path=args.mcap)
     ckpt = args.ckpt_path if args.ckpt_path is not None else pretrained_checkpoint()
-    threshold = (default_score_threshold(args.ckpt_path) if args.score_threshold is None
-                 else args.score_threshold)
-    detector = CheckpointDetector(ckpt, device=args.device, score_threshold=threshold)
+    if args.score_threshold is None:
+        args.score_threshold = default_score_threshold(args.ckpt_path)
+    detector = CheckpointDetector(ckpt, device=args.device, score_threshold=args.score_threshold)
     if args.kitti_object is not None:
         from gadet.models.kitti_predict import predict_kitti_object
 
@@ -180,10 +180,12 @@ def main(argv: list[str] | None = None) -> int:
     if args.kitti_object is not None:
         print(f"gadet-predict: wrote {result.out}/label_2, boxes_lidar"
               f"{'' if args.no_pictures else ', bev'} ({len(result.frame_ids)} frames, "
-              f"{result.n_detections} detections)", file=sys.stderr)
+              f"{result.n_detections} detections scoring >= {args.score_threshold:g})",
+              file=sys.stderr)
         return 0
     print(f"gadet-predict: wrote {result.path} ({result.n_clouds} clouds of {result.lidar.topic}"
-          f", {result.n_messages} input messages)", file=sys.stderr)
+          f", {result.n_messages} input messages; detections scoring >= "
+          f"{args.score_threshold:g})", file=sys.stderr)
     return 0
 
 

@@ -81,7 +81,7 @@ def test_camera_view_keeps_the_boxes_in_the_image(drive, kitti_folder, tmp_path)
     assert not (out / "bev").exists()
 
 
-def test_score_threshold_keeps_the_higher_scores(drive, kitti_folder, tmp_path):  # noqa: F811
+def test_score_threshold_keeps_the_higher_scores(drive, kitti_folder, tmp_path, capsys):  # noqa: F811
     _, ckpt, _, tables = drive
     scores = np.concatenate([t[:, 7] for t in tables])
     threshold = float(np.median(scores))  # half of the reference boxes, whatever they score
@@ -95,6 +95,7 @@ def test_score_threshold_keeps_the_higher_scores(drive, kitti_folder, tmp_path):
         np.testing.assert_array_equal(got, ref[ref[:, 7] >= threshold])
         kept += len(got)
     assert 0 < kept < len(scores)
+    assert f"{kept} detections scoring >= {threshold:g}" in capsys.readouterr().err
     assert main(["--kitti-object", str(kitti_folder), "--out", str(tmp_path / "o"),
                  "--ckpt_path", str(ckpt), "--score-threshold", "1.5"]) == 2
 
