@@ -108,7 +108,9 @@ def run(args, work: Path) -> dict:
     rows = sweep(work / "predicted", root, detector.classes)
     chosen = choose(rows, args.budget)
     full = score_kitti_object(work / "predicted", root, detector.classes).recall
-    return {**record_head("operating_point", sys.argv[1:]), "ckpt": str(ckpt),
+    shown = Path(ckpt).resolve()
+    shown = shown.relative_to(REPO) if shown.is_relative_to(REPO) else shown
+    return {**record_head("operating_point", sys.argv[1:]), "ckpt": str(shown),
             "world": {"drives": args.drives, "frames": args.frames, "seed": args.seed,
                       "style": "kitti", "randomise": True, "roadside_clutter": True,
                       "kitti_parking": args.kitti_parking, "terrain": "mixed"},
