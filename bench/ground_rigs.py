@@ -2,7 +2,13 @@
 """Ground quality on every simulated sensor and rig, and what no height tolerance can resolve.
 
 The worlds and rigs of ``bench/bench_ground_scaling.py`` (hilly seed 0, urban seed 1; each
-catalogue sensor alone and the rigs of ``configs/rigs/``), one frame each. Per rig:
+catalogue sensor alone and the rigs of ``configs/rigs/``), one frame each. The region of interest
+is the default grid's, except its z band in the hilly world: there the road drops below the
+default band's -3 m within 50 m of the sensor, and a point outside the band cannot be called
+ground, so the band is ``bench_ground.TALL_Z_BAND_M`` (-6 to 3 m), as ``bench_ground.py``'s
+sweep of that world has it. A sparse lidar loses more of its ground that way (the far rings are
+a larger share of its ground points): with the default band the hilly VLP-16's F1 is 3.1 points
+below the HDL-64E's, with the tall one 1.9 (the record of 2026-12-22). Per rig:
 
 - precision, recall and F1 of the ground class (the grid's x/y region) and the leak, for the
   paper's surface, the segmentation setting without the coarse ground's slope limit
@@ -29,11 +35,12 @@ from pathlib import Path
 
 import numpy as np
 from _machine import record_head, write_record  # noqa: I001 (bench/ is the script's folder)
-from bench_ground import SEGMENTATION
+from bench_ground import SEGMENTATION, TALL_Z_BAND_M
 
 REPO = Path(__file__).resolve().parents[1]
 RIGS = REPO / "configs" / "rigs"
-WORLDS = (("hilly", 0), ("urban", 1))
+#: (terrain, seed, z band of the region of interest in metres; None: the default grid's)
+WORLDS = (("hilly", 0, TALL_Z_BAND_M), ("urban", 1, None))
 SENSORS = ("hdl64e", "vlp16", "vlp32c", "os1_128", "livox_mid40")
 RIG_FILES = ("two_vlp32c_roof", "hdl64_plus_4_vlp16", "three_livox_front")
 TOLERANCE_M = 0.25
@@ -92,22 +99,29 @@ def _false_positives(fp, height, cls) -> dict:
     return {"by_height_above_true_ground": by_height, "by_class": by_class}
 
 
-def evaluate_rig(frame, kind: str, seed: int) -> dict:
+def evaluate_rig(frame, kind: str, seed: int, z_band=None) -> dict:
     from gadet.datasets.evaluation.ground import evaluation_region_mask, leak_mask
     from gadet.datasets.semantickitti import is_ground_label, semantic_class
+    from gadet.geometry.grid import BevGrid
     from gadet.geometry.ground import segment_ground
+
+    grid = None if z_band is None else BevGrid(z_min_m=z_band[0], z_max_m=z_band[1])
 
     height = true_ground_height(frame, kind, seed)
     ground = is_ground_label(frame.point_labels)
     region = evaluation_region_mask(frame.points)
     leak = leak_mask(frame.points, frame.boxes)
-    out = {"points": len(frame.points), "settings": {}}
+    out = {"points": len(frame.points), "z_band_m": None if z_band is None else list(z_band),
+           "settings": {}}
     for name, kw in SETTINGS.items():
-        pred = segment_ground(frame.points, **kw)[1]
+        pred = segment_ground(frame.points, grid, **kw)[1]
         out["settings"][name] = _scores(pred, ground, region, leak)
         if name == "segmentation":
             out["false_positives"] = _false_positives(pred & ~ground & region, height,
                                                       semantic_class(frame.point_labels))
+    if z_band is not None:  # what the default band gives, for the record
+        pred = segment_ground(frame.points, **SETTINGS["segmentation"])[1]
+        out["segmentation, default z band"] = _scores(pred, ground, region, leak)
     out["true_ground_bound"] = _scores(height <= TOLERANCE_M, ground, region, leak)
     return out
 
@@ -118,25 +132,38 @@ def _frames():
 
     rigs = {s: single_sensor_rig(s) for s in SENSORS}
     rigs.update({r: load_rig(RIGS / f"{r}.yaml") for r in RIG_FILES})
-    for kind, seed in WORLDS:
+    for kind, seed, band in WORLDS:
         for name, rig in rigs.items():
-            yield kind, seed, name, simulate_drive(terrain=kind, n_frames=1, seed=seed, rig=rig)[0]
+            frame = simulate_drive(terrain=kind, n_frames=1, seed=seed, rig=rig)[0]
+            yield kind, seed, band, name, frame
 
 
 def markdown(rows: dict) -> str:
     def f(v):
         return "-" if v is None else f"{100 * v:.1f}"
 
-    lines = ["| world / rig | paper F1 | seg., no slope F1 | seg. F1 (P) | true-ground bound "
-             "F1 (P) | seg. FP within 0.25 m of the true ground | above |",
-             "|---|---:|---:|---:|---:|---:|---:|"]
+    def delta(key, r):
+        ref = rows.get(key.split("/")[0] + "/hdl64e")
+        if ref is None:
+            return "-"
+        gap = r["settings"]["segmentation"]["f1"] - ref["settings"]["segmentation"]["f1"]
+        return f"{100 * gap:+.1f}"
+
+    lines = ["| world / rig | z band (m) | paper F1 | seg., no slope F1 | seg. F1 (P) | seg. F1 "
+             "against the HDL-64E's | seg. F1, default z band | true-ground bound F1 (P) | "
+             "seg. FP within 0.25 m of the true ground | above |",
+             "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for key, r in rows.items():
         s = r["settings"]
         fp = r["false_positives"]["by_height_above_true_ground"]
         within = fp[f"<= {FP_HEIGHT_BINS_M[0]} m"]
+        z = r["z_band_m"]
+        band = "default" if z is None else f"{z[0]:g} to {z[1]:g}"
+        default_band = r.get("segmentation, default z band", {}).get("f1")
         lines.append(
-            f"| {key} | {f(s['paper']['f1'])} | {f(s['segmentation, no slope']['f1'])} | "
+            f"| {key} | {band} | {f(s['paper']['f1'])} | {f(s['segmentation, no slope']['f1'])} | "
             f"{f(s['segmentation']['f1'])} ({f(s['segmentation']['precision'])}) | "
+            f"{delta(key, r)} | {f(default_band)} | "
             f"{f(r['true_ground_bound']['f1'])} ({f(r['true_ground_bound']['precision'])}) | "
             f"{within:,} | {sum(fp.values()) - within:,} |")
     return "\n".join(lines)
@@ -147,8 +174,8 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--out", type=Path, default=REPO / "bench" / "results" /
                         "ground_rigs.json")
     args = parser.parse_args(argv)
-    rows = {f"{kind}/{name}": evaluate_rig(frame, kind, seed)
-            for kind, seed, name, frame in _frames()}
+    rows = {f"{kind}/{name}": evaluate_rig(frame, kind, seed, band)
+            for kind, seed, band, name, frame in _frames()}
     report = {**record_head("ground_rigs", argv), "tolerance_m": TOLERANCE_M,
               "settings": SETTINGS, "rigs": rows, "markdown": markdown(rows)}
     write_record(args.out, report)
