@@ -19,13 +19,16 @@ Usage::
 4. prints the commands that evaluate it on the 19 real KITTI frames of the sample data
    (``bench/evaluate_real.py``), beside the ``make demo`` model.
 
-The shipped weights (``gadet.models.pretrained``) are three runs of it, 6,000 steps on the
-``kitti`` world, then 3,000 more on the same world with the roadside clutter::
+The shipped weights (``gadet.models.pretrained``) are four runs of it, 6,000 steps on the
+``kitti`` world, then 3,000 more on the same world with the roadside clutter, then 3,000 more on
+150 drives of that world::
 
     python bench/sim_to_real.py --drives 50 --steps 3000
     python bench/sim_to_real.py --drives 50 --steps 6000 --resume runs/sim_to_real/model_3000.ckpt
     python bench/sim_to_real.py --drives 50 --steps 9000 --roadside-clutter \
         --resume runs/sim_to_real/model_6000.ckpt --out runs/sim_to_real_roadside
+    python bench/sim_to_real.py --drives 150 --steps 12000 --roadside-clutter \
+        --resume runs/sim_to_real_roadside/model.ckpt --out runs/sim_to_real_more
 
 (``model_3000.ckpt`` and ``model_6000.ckpt`` are copies of ``<out>/model.ckpt`` after the first
 two runs.) It writes ``<out>/times.json`` (wall seconds per stage, seconds per simulated frame and

@@ -2,7 +2,8 @@
 
 ``weights/car_sim2real.ckpt`` is a Car detector trained on the synthetic world alone (KITTI-style
 rendering with domain randomisation, then the same world with roadside clutter as hard
-negatives; never shown a real label), a Lightning checkpoint without
+negatives, then three times as many drives of it; never shown a real label), a Lightning
+checkpoint without
 optimizer state that loads with ``weights_only=True``. How it was trained and what it scores on
 real KITTI frames is in BENCHMARKS.md ("Synthetic to real").
 
