@@ -124,19 +124,27 @@ def _kitti_raw_drive(folder: Path):
     return KittiRawDrive(folder.parent.parent, folder.parent.name, folder.name)
 
 
+def score_threshold(args: argparse.Namespace) -> float:
+    """``--score-threshold``, or the default of the checkpoint it runs
+    (:func:`gadet.models.pretrained.default_score_threshold`)."""
+    from gadet.models.pretrained import default_score_threshold
+
+    if args.score_threshold is not None:
+        return args.score_threshold
+    return default_score_threshold(args.ckpt_path)
+
+
 def run(args: argparse.Namespace):
     """Annotate the recording (an :class:`AnnotateResult`), or predict on a KITTI object folder
     (a :class:`~gadet.models.kitti_predict.KittiPrediction`)."""
     from gadet.datasets.shards.detections_mcap import annotate_recording
     from gadet.models.infer import CheckpointDetector
-    from gadet.models.pretrained import default_score_threshold, pretrained_checkpoint
+    from gadet.models.pretrained import pretrained_checkpoint
 
     if args.mcap is not None and not args.mcap.is_file():
         raise DataFormatError("no such MCAP file", path=args.mcap)
     ckpt = args.ckpt_path if args.ckpt_path is not None else pretrained_checkpoint()
-    if args.score_threshold is None:
-        args.score_threshold = default_score_threshold(args.ckpt_path)
-    detector = CheckpointDetector(ckpt, device=args.device, score_threshold=args.score_threshold)
+    detector = CheckpointDetector(ckpt, device=args.device, score_threshold=score_threshold(args))
     if args.kitti_object is not None:
         from gadet.models.kitti_predict import predict_kitti_object
 
@@ -180,12 +188,12 @@ def main(argv: list[str] | None = None) -> int:
     if args.kitti_object is not None:
         print(f"gadet-predict: wrote {result.out}/label_2, boxes_lidar"
               f"{'' if args.no_pictures else ', bev'} ({len(result.frame_ids)} frames, "
-              f"{result.n_detections} detections scoring >= {args.score_threshold:g})",
+              f"{result.n_detections} detections scoring >= {score_threshold(args):g})",
               file=sys.stderr)
         return 0
     print(f"gadet-predict: wrote {result.path} ({result.n_clouds} clouds of {result.lidar.topic}"
           f", {result.n_messages} input messages; detections scoring >= "
-          f"{args.score_threshold:g})", file=sys.stderr)
+          f"{score_threshold(args):g})", file=sys.stderr)
     return 0
 
 

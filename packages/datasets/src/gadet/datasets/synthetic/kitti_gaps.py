@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from gadet.datasets.errors import DataFormatError
+from gadet.datasets.kitti.labels import parse_label_lines
 
 GAP_TABLE_PATH = Path(__file__).with_name("kitti_gaps.npz")
 ROW_CLASSES = ("Car", "Van")
@@ -97,23 +98,11 @@ def parse_row_labels(text: str, *, path: str | PathLike = "<label>") -> np.ndarr
     Raises
     ------
     DataFormatError
-        On such a line with fewer than 15 fields or fields that are not numbers, naming
-        ``path`` and the line.
+        As :func:`gadet.datasets.kitti.labels.parse_label_lines` (a line of the wrong column
+        count or a field that is not a number), naming ``path`` and the line.
     """
-    rows = []
-    for k, line in enumerate(text.splitlines(), start=1):
-        fields = line.split()
-        if not fields or fields[0] not in ROW_CLASSES:
-            continue
-        if len(fields) < 15:
-            raise DataFormatError(f"expected 15 or 16 fields, got {len(fields)}", path=path,
-                                  line=k)
-        try:
-            l, x, z, ry = (float(fields[i]) for i in (10, 11, 13, 14))
-        except ValueError:
-            raise DataFormatError(f"l, x, z, ry must be numbers, got {fields[10:15]}",
-                                  path=path, line=k) from None
-        rows.append((l, x, z, ry))
+    rows = [(o.dimensions[2], o.location[0], o.location[2], o.rotation_y)
+            for o in parse_label_lines(text, source=path) if o.type in ROW_CLASSES]
     return np.asarray(rows, np.float64).reshape(-1, 4)
 
 
