@@ -5,7 +5,8 @@ Usage::
 
     .venv/bin/python bench/sim_to_real.py [--out runs/sim_to_real] [--drives 100] [--frames 8]
         [--seed 0] [--workers 2] [--steps N] [--style kitti|default] [--no-randomise]
-        [--roadside-clutter] [--kitti-parking] [--resume CKPT] [--dry-run]
+        [--roadside-clutter] [--kitti-parking] [--resume CKPT | --init CKPT]
+        [--object-parts] [--learning-rate LR] [--lr-decay-steps N] [--dry-run]
 
 1. simulates ``--drives`` drives of ``--frames`` frames in the ``kitti`` world style with
    per-drive domain randomisation (``pipelines/simulate.py --style kitti --randomise``, terrain
@@ -15,7 +16,11 @@ Usage::
 3. trains on them alone (``pipelines/train.py fit --config configs/sim_to_real.yaml``), never on
    a real label, and copies the last checkpoint to ``<out>/model.ckpt``; ``--resume CKPT``
    continues that checkpoint's training (weights, optimizer, schedule) to ``--steps`` on the
-   world under ``--out`` (simulated and sharded first where missing);
+   world under ``--out`` (simulated and sharded first where missing); ``--init CKPT`` starts
+   from that checkpoint's weights with a fresh optimizer and schedule (``--model.init_from``;
+   ``--learning-rate`` and ``--lr-decay-steps`` set it); ``--object-parts`` turns on the
+   object-part dropout and thinning of :data:`OBJECT_PARTS` (SE-SSD's shape-aware
+   augmentation, ``gadet.geometry.augment.drop_object_parts``);
 4. prints the commands that evaluate it on the 19 real KITTI frames of the sample data
    (``bench/evaluate_real.py``), beside the ``make demo`` model.
 
@@ -49,6 +54,10 @@ from pipelines import chain
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / "configs" / "sim_to_real.yaml"
+#: ``--object-parts``: per labelled object of a training frame, the probability that one of its
+#: six parts loses its points and that one is thinned. Not tuned: one setting, a quarter each,
+#: so that most objects stay whole.
+OBJECT_PARTS = {"part_drop_p": 0.25, "part_sparsify_p": 0.25}
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -69,6 +78,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", type=Path, default=None,
                    help="continue this checkpoint's training to --steps on the world under "
                    "--out (simulated and sharded first where missing, then reused)")
+    p.add_argument("--init", type=Path, default=None,
+                   help="start from this checkpoint's weights, with a fresh optimizer and "
+                   "schedule (fine-tuning; the world is reused as with --resume)")
+    p.add_argument("--object-parts", action="store_true",
+                   help="drop or thin one part of some training objects (OBJECT_PARTS)")
+    p.add_argument("--learning-rate", type=float, default=None, help="default: the config's")
+    p.add_argument("--lr-decay-steps", type=int, default=None, help="default: the config's")
     p.add_argument("--dry-run", action="store_true", help="print the commands, run nothing")
     return p
 
@@ -82,7 +98,14 @@ def commands(args) -> dict[str, list[str]]:
         f"--data.gt_database={shards / 'gt_database.parquet'}",
         f"--trainer.default_root_dir={args.out / 'train'}", f"--seed_everything={args.seed}",
         *([] if args.steps is None else [f"--trainer.max_steps={args.steps}"]),
-        *([] if args.resume is None else [f"--ckpt_path={args.resume.resolve()}"]))
+        *([] if args.resume is None else [f"--ckpt_path={args.resume.resolve()}"]),
+        *([] if args.init is None else [f"--model.init_from={args.init.resolve()}"]),
+        *([f"--data.augment.{k}={v}" for k, v in OBJECT_PARTS.items()]
+          if args.object_parts else []),
+        *([] if args.learning_rate is None
+          else [f"--model.optimizer.learning_rate={args.learning_rate}"]),
+        *([] if args.lr_decay_steps is None
+          else [f"--model.optimizer.lr_decay_steps={args.lr_decay_steps}"]))
     return {
         "simulate": chain.simulate_cmd(world, drives=args.drives, frames=args.frames,
                                        seed=args.seed, terrain="mixed", workers=args.workers,
@@ -130,7 +153,10 @@ def trained_steps(args) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.resume is not None and args.init is not None:
+        parser.error("--resume continues a training, --init starts one: give one of them")
     args.out = args.out.resolve()
     cmds = commands(args)
     if args.dry_run:
@@ -140,7 +166,8 @@ def main(argv: list[str] | None = None) -> int:
         times = chain.StageTimes()
         if not (args.out / "world").is_dir():
             times.add("simulate", chain.run(cmds["simulate"]))
-        if args.resume is None or not (args.out / "shards").is_dir():
+        reuse = args.resume is not None or args.init is not None
+        if not reuse or not (args.out / "shards").is_dir():
             times.add("build shards", chain.run(cmds["build shards"]))
         times.add("train", chain.run(cmds["train"]))
         shutil.copyfile(chain.last_checkpoint(args.out / "train"), args.out / "model.ckpt")

@@ -116,3 +116,29 @@ def test_cropped_augmentation_encodes_as_the_encoders_crop(kitti):
         for name in ("points", "bev", "anchor_ground_z", "anchors", "anchor_valid", "gt_boxes",
                      "gt_classes"):
             np.testing.assert_array_equal(getattr(fused, name), getattr(full, name))
+
+
+def test_object_parts_thin_the_frames_own_objects_first(kitti):
+    """With part dropout on, the real frames' own labelled objects lose points before the GT
+    sampling; the labels stay; off (the default) removes nothing."""
+    frames, db = kitti
+    encoder = _encoder(0.2)
+    fixed = {"gt_samples": {}, "flip_p": 0.0, "rotation_max_rad": 0.0, "scale_range": (1.0, 1.0)}
+    removed = 0
+    for k, f in enumerate(frames):
+        p0, b0, _, params0 = augment_frame(f.points, f.boxes, f.names,
+                                           settings=AugmentSettings(**fixed), encoder=encoder,
+                                           gt_database=db, rng=np.random.default_rng(k))
+        assert params0.parts is None and len(p0) == len(f.points)
+        p1, b1, _, params1 = augment_frame(f.points, f.boxes, f.names,
+                                           settings=AugmentSettings(**fixed, part_drop_p=1.0),
+                                           encoder=encoder, gt_database=db,
+                                           rng=np.random.default_rng(k))
+        np.testing.assert_array_equal(b1, b0)
+        assert len(f.points) - len(p1) == params1.parts.removed.sum()
+        removed += params1.parts.removed.sum()
+    assert removed > 0
+    with pytest.raises(ValueError, match="part_drop_p must be in"):
+        AugmentSettings(part_drop_p=2.0)
+    with pytest.raises(ValueError, match="part_keep_range"):
+        AugmentSettings(part_keep_range=(0.9, 0.1))

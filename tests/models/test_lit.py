@@ -227,3 +227,40 @@ def test_bad_arguments_raise():
         GroundAwareDetector(rpn={"batch_sizes": 64})
     with pytest.raises(ValueError, match="GroundAwareDetector: BevGrid: x range"):
         GroundAwareDetector(transform={"grid": {"x_min_m": 0.0, "x_max_m": 0.0}})
+
+
+class WeightsAtStart(L.Callback):
+    def on_train_start(self, trainer, pl_module):
+        self.state = {k: v.clone() for k, v in pl_module.state_dict().items()}
+
+
+def test_init_from_starts_from_the_weights_with_a_fresh_schedule(tmp_path):
+    source, trainer, _ = fit(tmp_path, 3)
+    path = tmp_path / "source.ckpt"
+    trainer.save_checkpoint(path)
+    L.seed_everything(1, verbose=False)
+    model = GroundAwareDetector(**{**TINY, "seed": 1, "init_from": str(path)})
+    assert not torch.equal(next(model.parameters()), next(source.parameters()))  # other init
+    seen = WeightsAtStart()
+    again = L.Trainer(max_steps=1, accelerator="cpu", devices=1, logger=False,
+                      enable_progress_bar=False, enable_model_summary=False, callbacks=[seen],
+                      default_root_dir=tmp_path / "b", enable_checkpointing=False,
+                      num_sanity_val_steps=0)
+    again.fit(model, loader([toy_batch(0)]))
+    for k, v in source.state_dict().items():
+        assert torch.equal(seen.state[k], v), k
+    # the schedule is this run's own: one step taken at the configured rate, not the source's
+    assert again.global_step == 1
+    assert again.lr_scheduler_configs[0].scheduler.last_epoch == 1
+    assert model.hparams.init_from == str(path)
+
+
+def test_load_weights_names_the_file(tmp_path):
+    from gadet.models.lit import load_weights
+
+    with pytest.raises(FileNotFoundError, match="nope.ckpt: no such checkpoint"):
+        load_weights(str(tmp_path / "nope.ckpt"))
+    bad = tmp_path / "bad.ckpt"
+    torch.save({"weights": {}}, bad)
+    with pytest.raises(ValueError, match="bad.ckpt: not a gadet checkpoint"):
+        load_weights(str(bad))

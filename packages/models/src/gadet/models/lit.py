@@ -31,6 +31,7 @@ BEV IoU >= 0.5) and, at the end of each validation, AP with the protocol of the 
 from __future__ import annotations
 
 import math
+import os
 from typing import Any
 
 import lightning as L
@@ -60,6 +61,24 @@ _KITTI_IMAGE_SIZE = (1242, 375)
 _METRIC_NAMES = {"2d": "bbox"}
 
 
+def load_weights(path: str) -> dict[str, torch.Tensor]:
+    """The ``state_dict`` of a gadet checkpoint (``weights_only=True``).
+
+    Raises
+    ------
+    FileNotFoundError
+        Where ``path`` is not a file (naming it).
+    ValueError
+        Where it holds no ``state_dict`` (naming it).
+    """
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"{path}: no such checkpoint (init_from)")
+    ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    if not isinstance(ckpt, dict) or "state_dict" not in ckpt:
+        raise ValueError(f"{path}: not a gadet checkpoint (no state_dict)")
+    return ckpt["state_dict"]
+
+
 class GroundAwareDetector(L.LightningModule):
     """Two-stage ground-aware 3D detector on BEV features.
 
@@ -84,6 +103,11 @@ class GroundAwareDetector(L.LightningModule):
         Adam and its step decay.
     seed : int
         Root of the mini-batch sampling randomness.
+    init_from : str, optional
+        A checkpoint whose weights a new training starts from (its ``state_dict``, loaded with
+        ``weights_only=True`` and strict names when ``fit`` starts at step 0), with this
+        module's own fresh optimizer and schedule: fine-tuning, where ``fit --ckpt_path``
+        would continue the checkpoint's schedule. A resumed run (step > 0) ignores it.
     """
 
     def __init__(
@@ -96,6 +120,7 @@ class GroundAwareDetector(L.LightningModule):
         roi: RoiSettings = RoiSettings(),  # noqa: B008
         optimizer: OptimizerSettings = OptimizerSettings(),  # noqa: B008
         seed: int = 0,
+        init_from: str | None = None,
     ) -> None:
         super().__init__()
         try:
@@ -159,6 +184,11 @@ class GroundAwareDetector(L.LightningModule):
         return super().transfer_batch_to_device(batch, device, dataloader_idx)
 
     # -- steps ----------------------------------------------------------------------------------
+
+    def on_fit_start(self) -> None:
+        init = self.hparams.get("init_from")
+        if init is not None and self.trainer.global_step == 0:
+            self.load_state_dict(load_weights(init), strict=True)
 
     def training_step(self, batch: Batch, batch_idx: int) -> torch.Tensor:
         _, losses = self.model(

@@ -1,5 +1,6 @@
 """Training augmentation (paper, section 3.5): ground-aware GT sampling, then the global flip,
-rotation and scale.
+rotation and scale; optionally, before them, the object-part dropout of
+:mod:`gadet.geometry.augment.parts`.
 
 Start reading at :mod:`gadet.geometry.augment.gt_sampling`: its module docstring states the
 paper's steps and :func:`~gadet.geometry.augment.gt_sampling.place_objects` is their numpy
@@ -26,6 +27,7 @@ from gadet.geometry.augment.gt_sampling import (
     sample_ground_truth,
     sample_ground_truth_parts,
 )
+from gadet.geometry.augment.parts import PART_NAMES, PartParams, box_parts, drop_object_parts
 from gadet.geometry.augment.transforms import (
     FlipParams,
     GlobalParams,
@@ -46,13 +48,17 @@ __all__ = [
     "FOOTPRINT_MARGIN_M",
     "MAX_BOTTOM_SEARCH_M",
     "MIN_GROUND_POINTS",
+    "PART_NAMES",
     "FlipParams",
     "GlobalParams",
     "GtSamplingSettings",
+    "PartParams",
     "PastedScene",
     "RotationParams",
     "SampledObjects",
     "ScaleParams",
+    "box_parts",
+    "drop_object_parts",
     "flip_rotate_scale",
     "footprint_samples",
     "random_flip",

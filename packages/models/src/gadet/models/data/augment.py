@@ -1,5 +1,6 @@
-"""Training augmentation of one frame (docs/design.md, "Data flow"): GT sampling onto free ground,
-then a random flip, a global rotation and a global scale.
+"""Training augmentation of one frame (docs/design.md, "Data flow"): optionally the frame's own
+objects lose or thin one part (off by default), then GT sampling onto free ground, then a random
+flip, a global rotation and a global scale.
 
 The operations themselves live in :mod:`gadet.geometry.augment` (numpy, rng in, parameters out);
 this module only chains them with the data module's settings. GT sampling needs a ground model
@@ -48,6 +49,13 @@ class AugmentSettings:
         Global rotation about +z drawn uniformly in ``[-rotation_max_rad, rotation_max_rad]``.
     scale_range : (float, float)
         Global scale factor drawn uniformly in this range.
+    part_drop_p, part_sparsify_p : float
+        Per labelled object of the frame (not the pasted ones), the probability that one of its
+        six parts loses its points, and that one keeps each point with a probability drawn in
+        ``part_keep_range`` (:func:`gadet.geometry.augment.drop_object_parts`, SE-SSD's
+        shape-aware dropout and sparsify). 0 (default): off, and no draw is made.
+    part_keep_range : (float, float)
+        See ``part_sparsify_p``.
     """
 
     gt_samples: Mapping[str, int] = field(
@@ -58,8 +66,19 @@ class AugmentSettings:
     flip_p: float = 0.5
     rotation_max_rad: float = np.pi / 4
     scale_range: tuple[float, float] = (0.95, 1.05)
+    part_drop_p: float = 0.0
+    part_sparsify_p: float = 0.0
+    part_keep_range: tuple[float, float] = (0.2, 0.8)
 
     def __post_init__(self) -> None:
+        for name in ("part_drop_p", "part_sparsify_p"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(
+                    f"AugmentSettings: {name} must be in [0, 1], got {getattr(self, name)}")
+        k_lo, k_hi = self.part_keep_range
+        if not 0.0 <= k_lo <= k_hi <= 1.0:
+            raise ValueError("AugmentSettings: part_keep_range must be 0 <= low <= high <= 1, "
+                             f"got {self.part_keep_range}")
         if not 0.0 <= self.flip_p <= 1.0:
             raise ValueError(f"AugmentSettings: flip_p must be in [0, 1], got {self.flip_p}")
         if self.rotation_max_rad < 0:
@@ -88,6 +107,7 @@ class AugmentParams:
     flip: object
     rotation: object
     scale: object
+    parts: object | None = None
 
 
 def bridge_ring_gaps(ground, gap_m: float):
@@ -155,6 +175,12 @@ def augment_frame(
     from gadet.geometry import augment as aug
 
     names = tuple(names)
+    parts = None
+    if settings.part_drop_p > 0 or settings.part_sparsify_p > 0:
+        points, parts = aug.drop_object_parts(
+            points, boxes, rng=rng, drop_p=settings.part_drop_p,
+            sparsify_p=settings.part_sparsify_p, keep_range=settings.part_keep_range,
+            min_points=settings.gt_min_points)
     sampled = None
     if gt_database is not None and any(int(v) > 0 for v in settings.gt_samples.values()):
         ground = encoder.scene_ground(points, rng=rng)
@@ -175,5 +201,5 @@ def augment_frame(
     return (
         np.asarray(points, dtype=np.float32), np.asarray(boxes, dtype=np.float32), names,
         AugmentParams(sampled=sampled, flip=drawn.flip, rotation=drawn.rotation,
-                      scale=drawn.scale),
+                      scale=drawn.scale, parts=parts),
     )
