@@ -264,3 +264,18 @@ def test_load_weights_names_the_file(tmp_path):
     torch.save({"weights": {}}, bad)
     with pytest.raises(ValueError, match="bad.ckpt: not a gadet checkpoint"):
         load_weights(str(bad))
+
+
+def test_init_from_another_network_names_the_file(tmp_path):
+    _, trainer, _ = fit(tmp_path, 1)
+    path = tmp_path / "small.ckpt"
+    trainer.save_checkpoint(path)
+    wider = {**TINY, "backbone": BackboneSettings(widths=(16, 32, 64), convs_per_stage=1,
+                                                   feature_channels=16)}
+    model = GroundAwareDetector(**{**wider, "init_from": str(path)})
+    again = L.Trainer(max_steps=1, accelerator="cpu", devices=1, logger=False,
+                      enable_progress_bar=False, enable_model_summary=False,
+                      default_root_dir=tmp_path / "b", enable_checkpointing=False,
+                      num_sanity_val_steps=0)
+    with pytest.raises(ValueError, match="small.ckpt: its weights do not fit this network"):
+        again.fit(model, loader([toy_batch(0)]))

@@ -188,7 +188,15 @@ class GroundAwareDetector(L.LightningModule):
     def on_fit_start(self) -> None:
         init = self.hparams.get("init_from")
         if init is not None and self.trainer.global_step == 0:
-            self.load_state_dict(load_weights(init), strict=True)
+            try:
+                self.load_state_dict(load_weights(init), strict=True)
+            except RuntimeError as err:  # names or shapes that differ: another network
+                lines = str(err).splitlines()
+                first = (lines[1] if len(lines) > 1 else lines[0]).strip().rstrip(".")
+                raise ValueError(
+                    f"{init}: its weights do not fit this network ({first}); init_from needs "
+                    "the network settings it was trained with (--model.backbone.*, classes, "
+                    "slices: see its hyper_parameters)") from None
 
     def training_step(self, batch: Batch, batch_idx: int) -> torch.Tensor:
         _, losses = self.model(
