@@ -16,8 +16,10 @@ On the 19 real KITTI object frames (``kitti_object``, 9 frames with ``planes/``,
 - the coarse ground's window and rise sweep without its slope limit, and its slope sweep
   (metrics only), on ``kitti_object``; the slope is chosen there and on long synthetic trucks
   (``bench/ground_trucks.py``);
-- the segmentation setting without the slope limit (``coarse_slope=None``, metrics only), the
-  setting before it;
+- the coarse ground's far window: its range and width swept on ``kitti_object`` (metrics
+  only), chosen there and on the synthetic trucks;
+- the segmentation setting without the slope limit (``coarse_slope=None``) and with one coarse
+  window everywhere (``coarse_far_window_m=None``, the setting before), metrics only;
 - per SemanticKITTI class, the false positives and negatives on the synthetic world;
 - the targets and whether they are met, for the surface's default (the paper's method) and for
   its segmentation setting (``SEGMENTATION``).
@@ -55,7 +57,8 @@ TOLERANCES_M = (0.15, 0.25, 0.35)
 TALL_Z_BAND_M = (-6.0, 3.0)  # the hilly road drops below the default band's -3 m within 50 m
 #: The surface's segmentation setting: pits narrower than 3 cells filled, 1.7 m window, and the
 #: coarse ground (cells more than 0.3 m above it lowered onto it, and none more than 0.3 m above
-#: it limited to its default slope, 0.15 per metre; gadet.geometry.coarse_ground).
+#: it limited to its default slope, 0.15 per metre; its window 6.0 m wide beyond 32 m of the
+#: sensor, 3.6 m nearer; gadet.geometry.coarse_ground).
 #: The default (the library's window, no fill, no coarse ground) is the paper's method.
 SEGMENTATION = {"window_m": 1.7, "fill_pits": True, "max_rise_m": 0.3}
 #: The coarse ground's sweep on kitti_object (1.7 m window, pits filled): windows and rises
@@ -63,6 +66,10 @@ SEGMENTATION = {"window_m": 1.7, "fill_pits": True, "max_rise_m": 0.3}
 COARSE_WINDOWS_M = (3.6, 4.4, 5.2)
 MAX_RISES_M = (0.2, 0.3, 0.4)
 COARSE_SLOPES = (None, 0.1, 0.15, 0.2, 0.3)
+#: The far window's sweep on kitti_object (the segmentation setting otherwise): where it begins
+#: and how wide it is.
+FAR_RANGES_M = (20.0, 25.0, 30.0, 32.0, 35.0, 40.0)
+FAR_WINDOWS_M = (6.0, 8.4, 12.0)
 #: The per-class leak target applies to classes with at least this many leak points.
 CLASS_MIN_POINTS = 100
 
@@ -181,6 +188,21 @@ def _coarse_sweep(frames, source: str) -> dict:
     return out
 
 
+def _far_sweep(frames, source: str) -> dict:
+    """The coarse ground's far window: each range of :data:`FAR_RANGES_M` and width of
+    :data:`FAR_WINDOWS_M`, in the segmentation setting, on ``frames`` (metrics only); chosen on
+    kitti_object and bench/ground_trucks.py: the least synthetic Truck leak whose flat recall
+    here stays >= 99 %."""
+    out = {}
+    for r in FAR_RANGES_M:
+        for w in FAR_WINDOWS_M:
+            m = _scores(frames, **SEGMENTATION, coarse_far_window_m=w, coarse_far_range_m=r)
+            out[f"far_{r}_window_{w}"] = {
+                "coarse_far_range_m": r, "coarse_far_window_m": w, "source": source,
+                **{k: m[k] for k in ("leak", "flat_recall", "flat_recall_camera_fov")}}
+    return out
+
+
 def _class_errors(frames) -> dict:
     """Per SemanticKITTI class: false positives and false negatives of each method (in region)."""
     from gadet.datasets.evaluation.ground import evaluation_region_mask
@@ -272,9 +294,10 @@ def _entries(section: dict) -> dict:
             out["ground_surface_segmentation"] = (
                 section["segmentation"]["methods"]["ground_surface"],
                 timing.get("ground_surface_segmentation"))
-        if name == "ground_surface" and "segmentation_no_slope" in section:
-            out["ground_surface_segmentation_no_slope"] = (
-                section["segmentation_no_slope"], None)
+        for variant in ("no_slope", "one_window"):
+            if name == "ground_surface" and f"segmentation_{variant}" in section:
+                out[f"ground_surface_segmentation_{variant}"] = (
+                    section[f"segmentation_{variant}"], None)
     return out
 
 
@@ -364,6 +387,13 @@ def _markdown(report: dict) -> str:
         lines.append(f"| {v['coarse_window_m']} | {v['max_rise_m']} | {v['coarse_slope']} | "
                      f"{_pct(v['leak'])} | {_pct(v['flat_recall'])} | "
                      f"{_pct(v['flat_recall_camera_fov'])} |")
+    lines += ["", "## The coarse ground's far window on kitti_object (the segmentation setting; "
+              "metrics only)", "", "| far range (m) | far window (m) | leak | flat recall "
+              "| flat recall (camera FOV) |", "|---:|---:|---:|---:|---:|"]
+    for v in report["real"]["kitti_object"].get("far_sweep", {}).values():
+        lines.append(f"| {v['coarse_far_range_m']} | {v['coarse_far_window_m']} | "
+                     f"{_pct(v['leak'])} | {_pct(v['flat_recall'])} | "
+                     f"{_pct(v['flat_recall_camera_fov'])} |")
     return "\n".join(lines) + "\n"
 
 
@@ -402,10 +432,13 @@ def main(argv: list[str] | None = None) -> dict:
                      "segmentation": _evaluate(sel, source, methods=("ground_surface",),
                                                **SEGMENTATION),
                      "segmentation_no_slope": _scores(sel, **SEGMENTATION, coarse_slope=None),
+                     "segmentation_one_window": _scores(sel, **SEGMENTATION,
+                                                        coarse_far_window_m=None),
                      "timing": _summary(runs, part)}
     real["kitti_object"]["reference"] = _reference(clouds[:n_first], args.repeats)
     real["kitti_object"]["sweep"] = _sweep(frames["kitti_object"], "kitti-object")
     real["kitti_object"]["coarse_sweep"] = _coarse_sweep(frames["kitti_object"], "kitti-object")
+    real["kitti_object"]["far_sweep"] = _far_sweep(frames["kitti_object"], "kitti-object")
 
     with tempfile.TemporaryDirectory(prefix="gadet_ground_bench_") as tmp:
         simulate_dataset(tmp, drives=SYNTHETIC["drives"], frames=SYNTHETIC["frames"],
@@ -418,6 +451,7 @@ def main(argv: list[str] | None = None) -> dict:
         "settings": SYNTHETIC, "report": _evaluate(syn_frames, source),
         "segmentation": _evaluate(syn_frames, source, methods=("ground_surface",), **SEGMENTATION),
         "segmentation_no_slope": _scores(syn_frames, **SEGMENTATION, coarse_slope=None),
+        "segmentation_one_window": _scores(syn_frames, **SEGMENTATION, coarse_far_window_m=None),
         "timing": _summary(_timing_runs(lambda: _methods(**SEGMENTATION), syn_clouds, args.runs,
                                         args.repeats)),
         "sweep": _sweep(syn_frames, "synthetic"), "class_errors": _class_errors(syn_frames),

@@ -12,8 +12,10 @@ ego and puts its own trucks there, and renders one level frame at t = 0 with the
 
 Scored: the paper's surface, the segmentation setting (``bench_ground.SEGMENTATION``) with each
 coarse slope of :data:`SLOPES` (None: the coarse ground without the slope limit), and any
-``--variant``. The slope is chosen on these frames and on ``kitti_object`` (bench_ground.py's
-coarse sweep): the least Truck leak here whose flat recall there stays >= 99 %.
+``--variant``; then the coarse ground's far window at each range and width of bench_ground.py's
+far sweep. The slope, and then the far window, are chosen on these frames and on
+``kitti_object`` (bench_ground.py's coarse and far sweeps): the least Truck leak here whose flat
+recall there stays >= 99 %.
 
 Usage: ``python bench/ground_trucks.py [--worlds 24] [--out bench/results/ground_trucks.json]``
 """
@@ -26,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 from _machine import record_head, write_record  # noqa: I001 (bench/ is the script's folder)
-from bench_ground import SEGMENTATION
+from bench_ground import FAR_RANGES_M, FAR_WINDOWS_M, SEGMENTATION
 
 REPO = Path(__file__).resolve().parents[1]
 TERRAIN_CYCLE = ("flat", "urban", "hilly")
@@ -165,10 +167,17 @@ def _parse_variant(text: str) -> tuple[str, dict]:
 
 
 def default_settings() -> dict[str, dict]:
-    """The paper's surface and the segmentation setting with each slope of :data:`SLOPES`."""
+    """The paper's surface; the segmentation setting with each slope of :data:`SLOPES` and one
+    coarse window everywhere (as the slope was chosen); and the segmentation setting with each
+    far window of ``bench_ground.FAR_RANGES_M`` x ``FAR_WINDOWS_M``."""
     out = {"paper": {}}
     for g in SLOPES:
-        out[f"segmentation, coarse_slope={g}"] = {**SEGMENTATION, "coarse_slope": g}
+        out[f"segmentation, coarse_slope={g}, one window"] = {
+            **SEGMENTATION, "coarse_slope": g, "coarse_far_window_m": None}
+    for r in FAR_RANGES_M:
+        for w in FAR_WINDOWS_M:
+            out[f"segmentation, far window {w} m beyond {r} m"] = {
+                **SEGMENTATION, "coarse_far_window_m": w, "coarse_far_range_m": r}
     return out
 
 

@@ -2,12 +2,17 @@
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 
 from gadet.geometry.coarse_ground import (
     COARSE_BLOCK_CELLS,
+    DEFAULT_COARSE_FAR_RANGE_M,
+    DEFAULT_COARSE_SLOPE,
     DEFAULT_COARSE_WINDOW_M,
+    far_blocks,
     close_pits,
     coarse_setting,
     coarse_window_blocks,
@@ -69,6 +74,46 @@ def test_a_gentle_slope_and_a_kerb_are_left_as_they_are():
         np.testing.assert_array_equal(a.height, b.height)
 
 
+FAR_GRID = BevGrid(x_min_m=0.0, x_max_m=50.0, y_min_m=-10.0, y_max_m=10.0)
+
+
+def _low_wide_object(x_m: float) -> np.ndarray:
+    """FAR_GRID's ground (a point per cell) with a 4.8 m square object at (x_m, 0) whose top is
+    0.5 m up: below the slope cap, and wider than the 3.6 m coarse window reaches from its
+    middle, as the lowest row of a van or a truck's side is where the rings lie far apart."""
+    xs = np.arange(0.05, 50.0, 0.1)
+    ys = np.arange(-9.95, 10.0, 0.1)
+    x, y = (a.ravel() for a in np.meshgrid(xs, ys, indexing="ij"))
+    z = np.full(x.shape, GROUND_Z)
+    z[(np.abs(x - x_m) < 2.4) & (np.abs(y) < 2.4)] = GROUND_Z + 0.5
+    return np.stack([x, y, z], 1).astype(np.float32)
+
+
+def test_far_out_a_wider_coarse_window_reaches_the_ground():
+    for x_m, far in ((40.0, True), (20.0, False)):  # block centres beyond 32 m, or within it
+        p = _low_wide_object(x_m)
+        top = p[:, 2] > GROUND_Z + 0.25
+        middle = top & (np.abs(p[:, 0] - x_m) < 0.3) & (np.abs(p[:, 1]) < 0.3)
+        wide, wide_labels = segment_ground(p, FAR_GRID, window_m=1.7, fill_pits=True,
+                                           max_rise_m=0.3)
+        one, one_labels = segment_ground(p, FAR_GRID, window_m=1.7, fill_pits=True,
+                                         max_rise_m=0.3, coarse_far_window_m=None)
+        # one window: the surface rides on the top (the slope's cap, 0.3 m plus 0.15 m a metre
+        # from the coarse ground's reach, holds it 0.42 m up) and calls the top's middle ground
+        assert _height(one, x_m, 0.0) == pytest.approx(GROUND_Z + 0.42, abs=0.02)
+        assert one_labels[middle].all()
+        if far:  # the 6.0 m window reaches past the 2.4 m half-width: the top is lowered
+            assert _height(wide, x_m, 0.0) == pytest.approx(GROUND_Z, abs=1e-3)
+            assert not wide_labels[top].any() and wide_labels[~top].all()
+        else:
+            np.testing.assert_array_equal(wide.height, one.height)
+    blocks = far_blocks(FAR_GRID, COARSE_BLOCK_CELLS, DEFAULT_COARSE_FAR_RANGE_M)
+    assert blocks.shape == (125, 50) and not blocks.flags.writeable
+    # the block of x in [31.6, 32.0), y in [0, 0.4) has its centre 31.80 m away: near; the
+    # next one along x (32.0 to 32.4 m) 32.20 m: far
+    assert not blocks[79, 25] and blocks[80, 25]
+
+
 def test_off_by_default_the_paper_method():
     p = _with_object(_ground(), half_m=1.5, top_z=0.0)
     a = estimate_ground_surface(p, GRID)
@@ -88,6 +133,10 @@ def test_coarse_window_blocks():
     ({"max_rise_m": float("nan")}, "max_rise_m must be >= 0 and finite, got nan"),
     ({"max_rise_m": 0.3, "coarse_window_m": 0.2},
      "coarse_window_m must be at least one block (0.4 m) and finite, got 0.2"),
+    ({"max_rise_m": 0.3, "coarse_far_window_m": 0.2},
+     "coarse_far_window_m must be at least one block (0.4 m) and finite, got 0.2"),
+    ({"max_rise_m": 0.3, "coarse_far_range_m": -1.0},
+     "coarse_far_range_m must be >= 0 and finite, got -1.0"),
 ])
 def test_bad_settings_are_refused(kw, message):
     with pytest.raises(ValueError, match=message.replace("(", r"\(").replace(")", r"\)")):
@@ -96,8 +145,11 @@ def test_bad_settings_are_refused(kw, message):
 
 def _parity(p: np.ndarray, grid=None) -> None:
     pytest.importorskip("numba")
-    coarse = coarse_setting(0.3, DEFAULT_COARSE_WINDOW_M, 0.1)
-    for pits in (True, False):
+    # one window, and a wider one beyond 5 m (so that the small grids hold far blocks)
+    for coarse, pits in itertools.product(
+            (coarse_setting(0.3, DEFAULT_COARSE_WINDOW_M, 0.1),
+             coarse_setting(0.3, DEFAULT_COARSE_WINDOW_M, 0.1, DEFAULT_COARSE_SLOPE, 6.0, 5.0)),
+            (True, False)):
         a = _estimate(p, grid, 1.7, tolerance_m=0.25, fill_pits=pits, coarse=coarse,
                       compiled=False)
         b = _estimate(p, grid, 1.7, tolerance_m=0.25, fill_pits=pits, coarse=coarse,

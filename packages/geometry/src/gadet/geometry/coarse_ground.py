@@ -12,7 +12,12 @@ window, built from the same height map:
 2. Pits of one or two blocks are closed (a 3 x 3 closing, as ``fill_pits`` does for cells), so
    that one low block (multipath under a car, a drain) does not pull a whole window down.
 3. A min filter over ``w`` x ``w`` blocks (:data:`DEFAULT_COARSE_WINDOW_M`, 9 blocks) gives the
-   coarse ground of each block.
+   coarse ground of each block; optionally a wider one, ``far_window_blocks``
+   (:data:`DEFAULT_COARSE_FAR_WINDOW_M`), for the blocks beyond ``far_range_m`` of the sensor
+   (:data:`DEFAULT_COARSE_FAR_RANGE_M`, the block's centre, BEV): a spinning lidar's rings lie
+   on the road about ``r**2 * dtheta / h`` apart, 2.6 m at 28 m and 5 m at 40 m for the
+   HDL-64E's upper block (1/3 degree, 1.73 m up), so far out the nearest ground before an
+   object is often beyond the narrow window's reach.
 4. With a slope ``g`` (:data:`DEFAULT_COARSE_SLOPE`), the slope-limited coarse ground: the
    lowest of every block's coarse ground plus ``g`` times the distance to it,
    :func:`slope_limit`. It reaches the ground past the window's edge, where the window sees
@@ -33,13 +38,19 @@ computed exactly on codes, and decoded as the surface is, so the compiled path
 
 from __future__ import annotations
 
+import functools
+from typing import NamedTuple
+
 import numpy as np
+
+from gadet.geometry.grid import BevGrid
 
 __all__ = [
     "COARSE_BLOCK_CELLS", "DEFAULT_COARSE_WINDOW_M", "DEFAULT_MAX_RISE_M",
-    "DEFAULT_COARSE_SLOPE", "close_pits", "coarse_setting", "coarse_window_blocks",
-    "coarse_ground_codes", "close_and_filter", "lower_onto_coarse", "coarse_heights",
-    "slope_caps", "slope_steps", "slope_limit",
+    "DEFAULT_COARSE_SLOPE", "DEFAULT_COARSE_FAR_RANGE_M", "DEFAULT_COARSE_FAR_WINDOW_M",
+    "CoarseSetting", "close_pits", "coarse_setting", "coarse_window_blocks",
+    "coarse_ground_codes", "close_and_filter", "block_min_filter", "far_blocks",
+    "lower_onto_coarse", "coarse_heights", "slope_caps", "slope_steps", "slope_limit",
 ]
 
 #: Cells per block edge of the coarse grid (0.4 m at 0.1 m cells).
@@ -57,6 +68,15 @@ DEFAULT_MAX_RISE_M = 0.3
 #: recall on ``kitti_object`` stays >= 99 % (BENCHMARKS.md, ground); gentler slopes cap the road
 #: beside embankments and ditches.
 DEFAULT_COARSE_SLOPE = 0.15
+#: Beyond this range of the sensor (metres, BEV, a block's centre) the coarse window is
+#: :data:`DEFAULT_COARSE_FAR_WINDOW_M` (step 3). With it, the setting of least leak on
+#: ``bench/ground_trucks.py``'s synthetic trucks whose flat recall on ``kitti_object`` stays >=
+#: 99 %, of far ranges 20 to 40 m and windows 6.0 to 12.0 m (BENCHMARKS.md, ground): nearer, or
+#: wider, the wide window lowers ``kitti_object``'s sidewalks (0.3 m above the road 2.5 to 3 m
+#: away, 20 to 37 m out) below their points.
+DEFAULT_COARSE_FAR_RANGE_M = 32.0
+#: The coarse window beyond :data:`DEFAULT_COARSE_FAR_RANGE_M`, metres (15 blocks of 0.4 m).
+DEFAULT_COARSE_FAR_WINDOW_M = 6.0
 #: The slope limit's empty block and the int32 code it works in: far above any height code.
 _FAR = np.int32(1 << 30)
 
@@ -65,32 +85,60 @@ _EMPTY = np.int16(np.iinfo(np.int16).max)
 
 
 def coarse_window_blocks(window_m: float, cell_size_m: float,
-                         block: int = COARSE_BLOCK_CELLS) -> int:
+                         block: int = COARSE_BLOCK_CELLS, *, name: str = "coarse_window_m") -> int:
     """The coarse window's edge in blocks: ``window_m`` over the block edge, rounded, made odd.
 
     Raises
     ------
     ValueError
-        When ``window_m`` is not finite or smaller than one block.
+        When ``window_m`` is not finite or smaller than one block (the message says ``name``).
     """
     edge = block * cell_size_m
     if not np.isfinite(window_m) or window_m < edge * (1 - 1e-9):
         raise ValueError(
-            f"coarse_window_m must be at least one block ({edge:g} m) and finite, got {window_m}"
+            f"{name} must be at least one block ({edge:g} m) and finite, got {window_m}"
         )
     return int(round(window_m / edge)) | 1
 
 
+class CoarseSetting(NamedTuple):
+    """The coarse ground's parameters (:func:`coarse_setting`).
+
+    Attributes
+    ----------
+    block : int
+        Cells per block edge.
+    window_blocks : int
+        The window of step 3, blocks (odd).
+    max_rise_m : float
+    slope : float or None
+        Step 4's slope; None: no slope limit.
+    far_window_blocks : int or None
+        Step 3's window beyond ``far_range_m``, blocks (odd); None: one window everywhere.
+    far_range_m : float
+        Where that window begins, metres.
+    """
+
+    block: int
+    window_blocks: int
+    max_rise_m: float
+    slope: float | None
+    far_window_blocks: int | None = None
+    far_range_m: float = DEFAULT_COARSE_FAR_RANGE_M
+
+
 def coarse_setting(max_rise_m: float | None, coarse_window_m: float, cell_size_m: float,
-                   slope: float | None = None) -> tuple[int, int, float, float | None] | None:
-    """``(block, window_blocks, max_rise_m, slope)`` of the coarse ground, or None when it is
-    off (``max_rise_m`` None); ``slope`` None: no slope limit (step 4 of the docstring).
+                   slope: float | None = None, far_window_m: float | None = None,
+                   far_range_m: float = DEFAULT_COARSE_FAR_RANGE_M) -> CoarseSetting | None:
+    """The coarse ground's setting, or None when it is off (``max_rise_m`` None); ``slope``
+    None: no slope limit (step 4 of the docstring); ``far_window_m`` None: one window everywhere
+    (step 3).
 
     Raises
     ------
     ValueError
-        For a negative or NaN ``max_rise_m`` or ``slope``, or a bad ``coarse_window_m``
-        (:func:`coarse_window_blocks`).
+        For a negative or NaN ``max_rise_m``, ``slope`` or ``far_range_m``, or a bad
+        ``coarse_window_m`` or ``far_window_m`` (:func:`coarse_window_blocks`).
     """
     if max_rise_m is None:
         return None
@@ -98,11 +146,36 @@ def coarse_setting(max_rise_m: float | None, coarse_window_m: float, cell_size_m
         raise ValueError(f"max_rise_m must be >= 0 and finite, got {max_rise_m}")
     if slope is not None and not (np.isfinite(slope) and slope >= 0):
         raise ValueError(f"coarse_slope must be >= 0 and finite, got {slope}")
+    if not (np.isfinite(far_range_m) and far_range_m >= 0):
+        raise ValueError(f"coarse_far_range_m must be >= 0 and finite, got {far_range_m}")
     window = coarse_window_blocks(coarse_window_m, cell_size_m)
-    return COARSE_BLOCK_CELLS, window, float(max_rise_m), None if slope is None else float(slope)
+    far = (None if far_window_m is None
+           else coarse_window_blocks(far_window_m, cell_size_m, name="coarse_far_window_m"))
+    return CoarseSetting(COARSE_BLOCK_CELLS, window, float(max_rise_m),
+                         None if slope is None else float(slope), far, float(far_range_m))
 
 
-def coarse_ground_codes(hmap: np.ndarray, block: int, window_blocks: int) -> np.ndarray:
+@functools.lru_cache(maxsize=8)
+def far_blocks(grid: BevGrid, block: int, far_range_m: float) -> np.ndarray:
+    """Which blocks lie beyond ``far_range_m`` of the sensor (their centres, BEV; step 3).
+
+    Returns
+    -------
+    ndarray of shape (ceil(n_x / block), ceil(n_y / block)), bool
+        Read-only (one array per grid, cached).
+    """
+    n_x, n_y = grid.shape
+    edge = block * grid.cell_size_m
+    x = grid.x_min_m + (np.arange(-(-n_x // block)) + 0.5) * edge
+    y = grid.y_min_m + (np.arange(-(-n_y // block)) + 0.5) * edge
+    out = np.hypot(x[:, None], y[None, :]) > far_range_m
+    out.setflags(write=False)
+    return out
+
+
+def coarse_ground_codes(hmap: np.ndarray, block: int, window_blocks: int, *,
+                        far_window_blocks: int | None = None,
+                        far: np.ndarray | None = None) -> np.ndarray:
     """The coarse ground of each block, as shifted height codes (steps 1-3 of the docstring).
 
     Parameters
@@ -114,6 +187,10 @@ def coarse_ground_codes(hmap: np.ndarray, block: int, window_blocks: int) -> np.
         Cells per block edge.
     window_blocks : int
         The min filter's edge in blocks (odd).
+    far_window_blocks : int, optional
+        The min filter's edge in the ``far`` blocks (step 3).
+    far : ndarray of the blocks' shape, bool, optional
+        :func:`far_blocks`; with ``far_window_blocks``.
 
     Returns
     -------
@@ -128,19 +205,30 @@ def coarse_ground_codes(hmap: np.ndarray, block: int, window_blocks: int) -> np.
         np.subtract(hmap, np.int16(1), out=shifted[:n_x, :n_y])
     # 1. the lowest cell top of each block
     blocks = shifted.reshape(b_x, block, b_y, block).min(axis=(1, 3))
-    return close_and_filter(blocks, window_blocks)
+    return close_and_filter(blocks, window_blocks, far_window_blocks=far_window_blocks, far=far)
 
 
-def close_and_filter(blocks: np.ndarray, window_blocks: int) -> np.ndarray:
-    """Steps 2 and 3 of :func:`coarse_ground_codes` on the blocks' lowest tops (shifted codes,
-    ``INT16_MAX`` where empty; changed in place), the small coarse grid's part."""
+def close_and_filter(blocks: np.ndarray, window_blocks: int, *,
+                     far_window_blocks: int | None = None,
+                     far: np.ndarray | None = None) -> np.ndarray:
+    """Steps 2 and 3 of :func:`coarse_ground_codes` on the blocks' lowest tops (shifted
+    codes, ``INT16_MAX`` where empty; closed in place), the small coarse grid's part."""
     # 2. close pits of one or two blocks (the cells' pit fill, on codes with INT16_MIN empty)
     with np.errstate(over="ignore"):
         blocks += np.int16(1)
     close_pits(blocks, *(np.empty_like(blocks) for _ in range(3)))
     with np.errstate(over="ignore"):
         blocks -= np.int16(1)
-    # 3. the min filter over window_blocks x window_blocks blocks, blocks past the edge empty
+    # 3. the min filter over window_blocks x window_blocks blocks
+    out = block_min_filter(blocks, window_blocks)
+    if far_window_blocks is not None:  # and a wider one far out
+        np.copyto(out, block_min_filter(blocks, far_window_blocks), where=far)
+    return out
+
+
+def block_min_filter(blocks: np.ndarray, window_blocks: int) -> np.ndarray:
+    """The min of ``blocks`` (int16) over the ``window_blocks`` x ``window_blocks`` blocks
+    around each (odd; blocks past the edge count as empty), rows then columns."""
     b_x, b_y = blocks.shape
     r = window_blocks // 2
     padded = np.full((b_x + 2 * r, b_y + 2 * r), _EMPTY, dtype=np.int16)
@@ -206,7 +294,7 @@ def slope_caps(coarse_codes: np.ndarray, coarse: tuple, *, cell_size_m: float,
     """The slope-limited coarse ground plus ``max_rise_m`` (float32 heights, the blocks' shape),
     the cap of :func:`lower_onto_coarse`; None when ``coarse`` (:func:`coarse_setting`) has no
     slope."""
-    block, _, max_rise_m, slope = coarse
+    block, max_rise_m, slope = coarse.block, coarse.max_rise_m, coarse.slope
     if slope is None:
         return None
     limited = slope_limit(coarse_codes, *slope_steps(slope, block * cell_size_m, quantum))

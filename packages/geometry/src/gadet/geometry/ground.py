@@ -11,8 +11,9 @@ Algorithm (``docs/design.md``, "The ground surface"):
    tops of ground cells.
    With ``max_rise_m`` (off by default), a cell more than that above the coarse ground, the same
    method on 0.4 m blocks with a wider window (:mod:`gadet.geometry.coarse_ground`), lies on an
-   object wider than the window and takes the coarse ground's height; no cell lies more than
-   that above the coarse ground limited to a slope (``coarse_slope``).
+   object wider than the window and takes the coarse ground's height (a wider window far out,
+   ``coarse_far_window_m``); no cell lies more than that above the coarse ground limited to a
+   slope (``coarse_slope``).
 3. A point is ground when ``z <= surface(cell) + tolerance_m`` (:meth:`GroundSurface.is_ground`).
 4. :meth:`GroundSurface.fill` grows the valid surface into empty cells (needed for anchors).
 
@@ -47,10 +48,13 @@ import numpy as np
 
 from gadet.geometry._kernels import numba_enabled
 from gadet.geometry.coarse_ground import (
+    DEFAULT_COARSE_FAR_RANGE_M,
+    DEFAULT_COARSE_FAR_WINDOW_M,
     DEFAULT_COARSE_SLOPE,
     DEFAULT_COARSE_WINDOW_M,
     coarse_ground_codes,
     coarse_setting,
+    far_blocks,
     lower_onto_coarse,
     slope_caps,
 )
@@ -370,6 +374,8 @@ def estimate_ground_surface(
     max_rise_m: float | None = None,
     coarse_window_m: float = DEFAULT_COARSE_WINDOW_M,
     coarse_slope: float | None = DEFAULT_COARSE_SLOPE,
+    coarse_far_window_m: float | None = DEFAULT_COARSE_FAR_WINDOW_M,
+    coarse_far_range_m: float = DEFAULT_COARSE_FAR_RANGE_M,
 ) -> GroundSurface:
     """Estimate the local ground surface of one frame (paper, section 3.1).
 
@@ -396,6 +402,12 @@ def estimate_ground_surface(
     coarse_slope : float, optional
         With ``max_rise_m``: no cell lies more than ``max_rise_m`` above the coarse ground
         limited to this rise per metre (``DEFAULT_COARSE_SLOPE``); None: no such cap.
+    coarse_far_window_m : float, optional
+        With ``max_rise_m``: the coarse ground's window beyond ``coarse_far_range_m`` of the
+        sensor, metres (``DEFAULT_COARSE_FAR_WINDOW_M``), where the lidar's rings lie far apart
+        on the road; None: ``coarse_window_m`` everywhere.
+    coarse_far_range_m : float
+        Where that window begins, metres (``DEFAULT_COARSE_FAR_RANGE_M``).
 
     Returns
     -------
@@ -410,7 +422,8 @@ def estimate_ground_surface(
     """
     return _estimate(points, grid, window_m, tolerance_m=None, fill_pits=fill_pits,
                      coarse=coarse_setting(max_rise_m, coarse_window_m, _cell(grid),
-                                           coarse_slope))[0]
+                                           coarse_slope, coarse_far_window_m,
+                                           coarse_far_range_m))[0]
 
 
 def segment_ground(
@@ -423,6 +436,8 @@ def segment_ground(
     max_rise_m: float | None = None,
     coarse_window_m: float = DEFAULT_COARSE_WINDOW_M,
     coarse_slope: float | None = DEFAULT_COARSE_SLOPE,
+    coarse_far_window_m: float | None = DEFAULT_COARSE_FAR_WINDOW_M,
+    coarse_far_range_m: float = DEFAULT_COARSE_FAR_RANGE_M,
 ) -> tuple[GroundSurface, np.ndarray]:
     """Estimate the surface and label the points in one pass (paper, section 3.1, steps 1-3).
 
@@ -436,7 +451,8 @@ def segment_ground(
     """
     return _estimate(points, grid, window_m, tolerance_m=tolerance_m, fill_pits=fill_pits,
                      coarse=coarse_setting(max_rise_m, coarse_window_m, _cell(grid),
-                                           coarse_slope))
+                                           coarse_slope, coarse_far_window_m,
+                                           coarse_far_range_m))
 
 
 def _cell(grid: BevGrid | None) -> float:
@@ -475,7 +491,10 @@ def _estimate(points, grid, window_m, *, tolerance_m, fill_pits=DEFAULT_FILL_PIT
         _fill_pits_numpy(grid_cells, *work.pits)
     if coarse is not None:  # the coarse ground, from the same (pit-filled) height map
         bins = hmap[:size].reshape(n_x + 2 * r, y_p)[r : r + n_x, r : r + n_y]
-        coarse_codes = coarse_ground_codes(bins, coarse[0], coarse[1])
+        far = (None if coarse.far_window_blocks is None
+               else far_blocks(grid, coarse.block, coarse.far_range_m))
+        coarse_codes = coarse_ground_codes(bins, coarse.block, coarse.window_blocks,
+                                           far_window_blocks=coarse.far_window_blocks, far=far)
     # INT16_MIN - 1 wraps to INT16_MAX: empty cells become the min filter's identity.
     with np.errstate(over="ignore"):
         np.subtract(hmap, np.int16(1), out=hmap)
@@ -492,8 +511,8 @@ def _estimate(points, grid, window_m, *, tolerance_m, fill_pits=DEFAULT_FILL_PIT
         z0, inv_q = height_codes_scale(grid)
         q = np.float32(1.0) / inv_q
         cap = slope_caps(coarse_codes, coarse, cell_size_m=grid.cell_size_m, z0=z0, quantum=q)
-        lower_onto_coarse(surface.height, coarse_codes, coarse[0], z0=z0, quantum=q,
-                          max_rise_m=coarse[2], slope_cap=cap)
+        lower_onto_coarse(surface.height, coarse_codes, coarse.block, z0=z0, quantum=q,
+                          max_rise_m=coarse.max_rise_m, slope_cap=cap)
         if tolerance_m is None:
             return surface, None
         return surface, surface._is_ground(p, tolerance_m, compiled=False)

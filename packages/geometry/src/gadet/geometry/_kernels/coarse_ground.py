@@ -260,7 +260,7 @@ def slope_limit(a, b_x, b_y, step, diagonal):
     return 0
 
 
-def lowering_of(blocks, b_x, b_y, n_y, coarse, z0, q, cell_size_m) -> Lowering:
+def lowering_of(blocks, b_x, b_y, n_y, coarse, z0, q, grid) -> Lowering:
     """The :class:`~gadet.geometry._kernels.records.Lowering` of the blocks' lowest tops
     (:func:`lowest_tops` or :func:`close_pits`, after the pit fill):
     :func:`gadet.geometry.coarse_ground.lower_onto_coarse`'s coarse ground, limits and caps,
@@ -272,16 +272,16 @@ def lowering_of(blocks, b_x, b_y, n_y, coarse, z0, q, cell_size_m) -> Lowering:
         The lowest tops, shifted codes, row by row; changed (closed) in place.
     b_x, b_y, n_y : int
         The coarse grid's shape and the cells per row.
-    coarse : (block, window_blocks, max_rise_m, slope)
+    coarse : CoarseSetting
         :func:`gadet.geometry.coarse_ground.coarse_setting`.
     z0, q : float32
         The height codes' ``z_min`` and quantum.
-    cell_size_m : float
+    grid : BevGrid
     """
     from gadet.geometry.coarse_ground import _EMPTY as empty
-    from gadet.geometry.coarse_ground import _FAR, coarse_heights, slope_steps
+    from gadet.geometry.coarse_ground import _FAR, coarse_heights, far_blocks, slope_steps
 
-    block, window_blocks, max_rise_m, slope = coarse
+    block, window_blocks, max_rise_m, slope = coarse[:4]
     # close_and_filter: the pit fill on unshifted codes (INT16_MIN empty), then the window min
     with np.errstate(over="ignore"):
         blocks += np.int16(1)
@@ -289,13 +289,19 @@ def lowering_of(blocks, b_x, b_y, n_y, coarse, z0, q, cell_size_m) -> Lowering:
     with np.errstate(over="ignore"):
         blocks -= np.int16(1)
     codes = np.empty_like(blocks)
-    window_min(blocks, b_x, b_y, window_blocks, np.empty_like(blocks), codes)
+    scratch = np.empty_like(blocks)
+    window_min(blocks, b_x, b_y, window_blocks, scratch, codes)
+    if coarse.far_window_blocks is not None:  # a wider window far out
+        wide = np.empty_like(blocks)
+        window_min(blocks, b_x, b_y, coarse.far_window_blocks, scratch, wide)
+        far = far_blocks(grid, block, coarse.far_range_m).reshape(-1)
+        np.copyto(codes, wide, where=far)
     ground, limit = coarse_heights(codes, z0=z0, quantum=q, max_rise_m=max_rise_m)
     if slope is None:
         cap = np.full(len(codes), np.inf, np.float32)
     else:
         limited = np.where(codes == empty, _FAR, codes.astype(np.int32))
-        slope_limit(limited, b_x, b_y, *slope_steps(slope, block * cell_size_m, q))
+        slope_limit(limited, b_x, b_y, *slope_steps(slope, block * grid.cell_size_m, q))
         limited = np.minimum(limited, np.int32(empty)).astype(np.int16)
         cap = coarse_heights(limited, z0=z0, quantum=q, max_rise_m=max_rise_m)[1]
     return Lowering(block, b_y, ground, limit, cap, *(np.empty(n_y, np.float32) for _ in range(3)))

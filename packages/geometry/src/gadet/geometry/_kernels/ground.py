@@ -477,7 +477,7 @@ def estimate(p, grid, r, shifts, tolerance_m, pits, coarse=None):
     pits : bool
         Fill the height map's pits first
         (:func:`gadet.geometry._kernels.coarse_ground.close_pits`).
-    coarse : (block, window_blocks, max_rise_m, slope), optional
+    coarse : CoarseSetting, optional
         Lower the surface onto the coarse ground (and cap it) as it is decoded
         (:func:`gadet.geometry._kernels.coarse_ground.lowering_of`), before labelling.
 
@@ -514,7 +514,7 @@ def estimate(p, grid, r, shifts, tolerance_m, pits, coarse=None):
         elif block:
             kc.lowest_tops(work.hmap, n_x, n_y, 0, block, work.close_rows[0], blocks)
         if block:
-            lowering = kc.lowering_of(blocks, b_x, b_y, n_y, coarse, z0, q, grid.cell_size_m)
+            lowering = kc.lowering_of(blocks, b_x, b_y, n_y, coarse, z0, q, grid)
     cells = _surface_buffer(n_x * n_y + 1)
     cells[-1] = np.nan  # the spare cell: points outside are not ground
     height = cells[:-1].reshape(n_x, n_y)
