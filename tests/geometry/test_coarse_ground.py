@@ -12,10 +12,10 @@ from gadet.geometry.coarse_ground import (
     DEFAULT_COARSE_FAR_RANGE_M,
     DEFAULT_COARSE_SLOPE,
     DEFAULT_COARSE_WINDOW_M,
-    far_blocks,
     close_pits,
     coarse_setting,
     coarse_window_blocks,
+    far_blocks,
 )
 from gadet.geometry.grid import BevGrid
 from gadet.geometry.ground import _estimate, estimate_ground_surface, segment_ground
