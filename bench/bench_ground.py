@@ -18,8 +18,9 @@ On the 19 real KITTI object frames (``kitti_object``, 9 frames with ``planes/``,
   (``bench/ground_trucks.py``);
 - the coarse ground's far window: its range and width swept on ``kitti_object`` (metrics
   only), chosen there and on the synthetic trucks;
-- the segmentation setting without the slope limit (``coarse_slope=None``) and with one coarse
-  window everywhere (``coarse_far_window_m=None``, the setting before), metrics only;
+- the segmentation setting with one coarse window everywhere (``coarse_far_window_m=None``, the
+  setting before), and without the slope limit too (``coarse_slope=None``, the one before
+  that), metrics only;
 - per SemanticKITTI class, the false positives and negatives on the synthetic world;
 - the targets and whether they are met, for the surface's default (the paper's method) and for
   its segmentation setting (``SEGMENTATION``).
@@ -391,9 +392,10 @@ def _markdown(report: dict) -> str:
               "metrics only)", "", "| far range (m) | far window (m) | leak | flat recall "
               "| flat recall (camera FOV) |", "|---:|---:|---:|---:|---:|"]
     for v in report["real"]["kitti_object"].get("far_sweep", {}).values():
+        # three decimals: the choice is made at 99 % (98.995 % is not 99.00 %)
         lines.append(f"| {v['coarse_far_range_m']} | {v['coarse_far_window_m']} | "
-                     f"{_pct(v['leak'])} | {_pct(v['flat_recall'])} | "
-                     f"{_pct(v['flat_recall_camera_fov'])} |")
+                     f"{_pct(v['leak'])} | {100 * v['flat_recall']:.3f} % | "
+                     f"{100 * v['flat_recall_camera_fov']:.3f} % |")
     return "\n".join(lines) + "\n"
 
 
@@ -431,7 +433,8 @@ def main(argv: list[str] | None = None) -> dict:
         real[key] = {"report": _evaluate(sel, source),
                      "segmentation": _evaluate(sel, source, methods=("ground_surface",),
                                                **SEGMENTATION),
-                     "segmentation_no_slope": _scores(sel, **SEGMENTATION, coarse_slope=None),
+                     "segmentation_no_slope": _scores(sel, **SEGMENTATION, coarse_slope=None,
+                                   coarse_far_window_m=None),
                      "segmentation_one_window": _scores(sel, **SEGMENTATION,
                                                         coarse_far_window_m=None),
                      "timing": _summary(runs, part)}
@@ -450,7 +453,8 @@ def main(argv: list[str] | None = None) -> dict:
     synthetic = {
         "settings": SYNTHETIC, "report": _evaluate(syn_frames, source),
         "segmentation": _evaluate(syn_frames, source, methods=("ground_surface",), **SEGMENTATION),
-        "segmentation_no_slope": _scores(syn_frames, **SEGMENTATION, coarse_slope=None),
+        "segmentation_no_slope": _scores(syn_frames, **SEGMENTATION, coarse_slope=None,
+                                   coarse_far_window_m=None),
         "segmentation_one_window": _scores(syn_frames, **SEGMENTATION, coarse_far_window_m=None),
         "timing": _summary(_timing_runs(lambda: _methods(**SEGMENTATION), syn_clouds, args.runs,
                                         args.repeats)),

@@ -11,9 +11,9 @@ a larger share of its ground points): with the default band the hilly VLP-16's F
 below the HDL-64E's, with the tall one 1.9 (the record of 2026-12-22). Per rig:
 
 - precision, recall and F1 of the ground class (the grid's x/y region) and the leak, for the
-  paper's surface, the segmentation setting without the coarse ground's slope limit
-  (``coarse_slope=None``, the setting before it) and the segmentation setting
-  (``bench_ground.SEGMENTATION``);
+  paper's surface, the segmentation setting without the coarse ground's slope limit and far
+  window (``coarse_slope=None``, ``coarse_far_window_m=None``), with the slope but one window
+  (the setting before), and the segmentation setting (``bench_ground.SEGMENTATION``);
 - the **true-ground bound**: the same scores for the labels ``z <= true ground + 0.25 m``, the
   true ground being the simulator's terrain under each point. No method that calls ground what
   lies within the 0.25 m tolerance of its surface does better, however exact its surface: what
@@ -49,7 +49,9 @@ FP_HEIGHT_BINS_M = (0.25, 0.5)
 #: SemanticKITTI classes grouped for the false positives.
 CLASS_GROUPS = {"building": (50,), "vegetation": (70, 71), "vehicle": (10, 11, 13, 15, 16, 18, 20),
                 "person": (30, 31, 32), "other": ()}
-SETTINGS = {"paper": {}, "segmentation, no slope": {**SEGMENTATION, "coarse_slope": None},
+SETTINGS = {"paper": {}, "segmentation, no slope": {**SEGMENTATION, "coarse_slope": None,
+                                                     "coarse_far_window_m": None},
+            "segmentation, one window": {**SEGMENTATION, "coarse_far_window_m": None},
             "segmentation": dict(SEGMENTATION)}
 
 
@@ -149,10 +151,10 @@ def markdown(rows: dict) -> str:
         gap = r["settings"]["segmentation"]["f1"] - ref["settings"]["segmentation"]["f1"]
         return f"{100 * gap:+.1f}"
 
-    lines = ["| world / rig | z band (m) | paper F1 | seg., no slope F1 | seg. F1 (P) | seg. F1 "
-             "against the HDL-64E's | seg. F1, default z band | true-ground bound F1 (P) | "
-             "seg. FP within 0.25 m of the true ground | above |",
-             "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    lines = ["| world / rig | z band (m) | paper F1 | seg., no slope F1 | seg., one window F1 | "
+             "seg. F1 (P) | seg. F1 against the HDL-64E's | seg. F1, default z band | "
+             "true-ground bound F1 (P) | seg. FP within 0.25 m of the true ground | above |",
+             "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for key, r in rows.items():
         s = r["settings"]
         fp = r["false_positives"]["by_height_above_true_ground"]
@@ -162,6 +164,7 @@ def markdown(rows: dict) -> str:
         default_band = r.get("segmentation, default z band", {}).get("f1")
         lines.append(
             f"| {key} | {band} | {f(s['paper']['f1'])} | {f(s['segmentation, no slope']['f1'])} | "
+            f"{f(s['segmentation, one window']['f1'])} | "
             f"{f(s['segmentation']['f1'])} ({f(s['segmentation']['precision'])}) | "
             f"{delta(key, r)} | {f(default_band)} | "
             f"{f(r['true_ground_bound']['f1'])} ({f(r['true_ground_bound']['precision'])}) | "
