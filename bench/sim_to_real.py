@@ -24,9 +24,10 @@ Usage::
 4. prints the commands that evaluate it on the 19 real KITTI frames of the sample data
    (``bench/evaluate_real.py``), beside the ``make demo`` model.
 
-The shipped weights (``gadet.models.pretrained``) are four runs of it, 6,000 steps on the
+The shipped weights (``gadet.models.pretrained``) are five runs of it, 6,000 steps on the
 ``kitti`` world, then 3,000 more on the same world with the roadside clutter, then 3,000 more on
-150 drives of that world::
+150 drives of that world, then 3,000 from those weights with the object-part dropout and a fresh
+schedule at a quarter of the first rate::
 
     python bench/sim_to_real.py --drives 50 --steps 3000
     python bench/sim_to_real.py --drives 50 --steps 6000 --resume runs/sim_to_real/model_3000.ckpt
@@ -34,10 +35,15 @@ The shipped weights (``gadet.models.pretrained``) are four runs of it, 6,000 ste
         --resume runs/sim_to_real/model_6000.ckpt --out runs/sim_to_real_roadside
     python bench/sim_to_real.py --drives 150 --steps 12000 --roadside-clutter \
         --resume runs/sim_to_real_roadside/model.ckpt --out runs/sim_to_real_more
+    python bench/sim_to_real.py --drives 150 --steps 3000 --roadside-clutter \
+        --init runs/sim_to_real_more/model.ckpt --object-parts --learning-rate 0.0005 \
+        --lr-decay-steps 500 --out runs/sim_to_real_parts
 
 (``model_3000.ckpt`` and ``model_6000.ckpt`` are copies of ``<out>/model.ckpt`` after the first
-two runs.) It writes ``<out>/times.json`` (wall seconds per stage, seconds per simulated frame and
-per training step, start-up included) and prints them. A world already simulated under ``<out>``
+two runs. The last run's world is the fourth's, the same seed: simulated again under its
+``--out``, or ``world`` and ``shards`` linked there from the fourth's.) It writes
+``<out>/times.json`` (wall seconds per stage, seconds per simulated frame and per training step,
+start-up included) and prints them. A world already simulated under ``<out>``
 is kept. ``--dry-run`` prints the commands without running them. The real frames are the test
 set: nothing here reads them.
 """

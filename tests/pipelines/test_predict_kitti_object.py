@@ -165,3 +165,21 @@ def test_labels_as_detections_score_full_recall_on_real_frames(kitti_training, t
     assert score.ap["bev@0.7"]["easy"] == pytest.approx(100 * 4 / 40)
     assert score.ap["bev@0.7"]["moderate"] == pytest.approx(100 * 10 / 40)
     assert score.ap["3d@0.5"]["hard"] == pytest.approx(100 * 10 / 40)
+
+
+def test_stripped_checkpoint_names_no_init_path(tmp_path):
+    import torch
+
+    from gadet.models.pretrained import strip_checkpoint
+
+    src = tmp_path / "full.ckpt"
+    torch.save({"state_dict": {"w": torch.zeros(2)}, "optimizer_states": [{}],
+                "hyper_parameters": {"seed": 0, "init_from": "/home/someone/runs/a.ckpt"}}, src)
+    kept = torch.load(strip_checkpoint(src, tmp_path / "small.ckpt"), weights_only=True)
+    assert kept["hyper_parameters"] == {"seed": 0, "init_from": None}
+    assert "optimizer_states" not in kept and torch.equal(kept["state_dict"]["w"], torch.zeros(2))
+    # the shipped weights name none either
+    from gadet.models.pretrained import PRETRAINED_CAR
+
+    shipped = torch.load(PRETRAINED_CAR, weights_only=True)["hyper_parameters"]
+    assert shipped.get("init_from") is None

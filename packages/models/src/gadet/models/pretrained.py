@@ -70,7 +70,9 @@ def strip_checkpoint(src: str | os.PathLike, dst: str | os.PathLike) -> Path:
     """Write ``src`` without its optimizer, scheduler and callback states (for shipping).
 
     The result loads with ``GroundAwareDetector.load_from_checkpoint(..., weights_only=True)``
-    and predicts exactly what ``src`` predicts; it cannot resume training.
+    and predicts exactly what ``src`` predicts; it cannot resume training. Its ``init_from``
+    hyperparameter (the weights ``src``'s training started from, a path on the machine that
+    trained it) is cleared: the shipped file names no local path.
 
     Returns
     -------
@@ -85,5 +87,8 @@ def strip_checkpoint(src: str | os.PathLike, dst: str | os.PathLike) -> Path:
         raise ValueError(f"{src}: not a gadet training checkpoint (no {', '.join(missing)})")
     dst = Path(dst)
     dst.parent.mkdir(parents=True, exist_ok=True)
-    torch.save({k: ckpt[k] for k in KEPT_KEYS if k in ckpt}, dst)
+    kept = {k: ckpt[k] for k in KEPT_KEYS if k in ckpt}
+    if kept["hyper_parameters"].get("init_from") is not None:
+        kept["hyper_parameters"] = {**kept["hyper_parameters"], "init_from": None}
+    torch.save(kept, dst)
     return dst
