@@ -13,8 +13,8 @@ A point's part is the face it lies nearest to, relative to the box's half extent
 
 Every box draws the same six numbers from ``rng`` whether or not it changes, in box order (the
 last seeds the thinned points' own draws), so that one box's draws do not depend on another's
-points. A change that would leave a box
-with fewer than ``min_points`` points is not made: the label stays a valid target.
+points. A change that would leave a box with fewer than ``min_points`` points is not made: the
+label stays a valid target.
 """
 
 from __future__ import annotations
