@@ -9,6 +9,8 @@ chosen there; these frames have point-wise labels and boxes, so the leak (the po
 ``gadet.datasets.synthetic`` (its terrain, traffic and clutter, the kitti style's shapes and
 sensor); the bench then clears the vehicles from the stretch 15 m behind to 45 m ahead of the
 ego and puts its own trucks there, and renders one level frame at t = 0 with the style's sensor.
+The hilly worlds are scored in the z band from -6 to 3 m (:func:`frame_grid`), as
+``bench_ground.py`` and ``ground_rigs.py`` score the hilly world.
 
 Scored: the paper's surface, the segmentation setting (``bench_ground.SEGMENTATION``) with each
 coarse slope of :data:`SLOPES` (None: the coarse ground without the slope limit), and any
@@ -28,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 from _machine import record_head, write_record  # noqa: I001 (bench/ is the script's folder)
-from bench_ground import FAR_RANGES_M, FAR_WINDOWS_M, SEGMENTATION
+from bench_ground import FAR_RANGES_M, FAR_WINDOWS_M, SEGMENTATION, TALL_Z_BAND_M
 
 REPO = Path(__file__).resolve().parents[1]
 TERRAIN_CYCLE = ("flat", "urban", "hilly")
@@ -132,19 +134,33 @@ def make_frame(seed: int, lengths: list[float]):
                  point_labels=scan.labels, extras={"terrain": kind})
 
 
+def frame_grid(frame):
+    """The grid a frame is scored in: the default one, with ``bench_ground.TALL_Z_BAND_M`` as
+    its z band in the hilly world, whose road drops below the default band's -3 m within 50 m
+    (scored in the default band, nearly all of the segmentation setting's synthetic Truck leaks
+    were trucks on that road, the ground around them below the band: BENCHMARKS.md, ground)."""
+    from gadet.geometry.grid import BevGrid
+
+    if frame.extras.get("terrain") != "hilly":
+        return None
+    return BevGrid(z_min_m=TALL_Z_BAND_M[0], z_max_m=TALL_Z_BAND_M[1])
+
+
 def score_settings(frames, settings: dict[str, dict]) -> dict:
     """Per setting: the pooled :class:`~gadet.datasets.evaluation.ground.GroundScores` of
-    ``segment_ground(points, **setting)`` over ``frames`` as a dict, with ``leak_by_class_and_
-    distance``: ``{class: {distance bin: {rate, called, points}}}``."""
+    ``segment_ground(points, grid, **setting)`` over ``frames`` (each in :func:`frame_grid`) as a
+    dict, with ``leak_by_class_and_distance``: ``{class: {distance bin: {rate, called,
+    points}}}``."""
     from gadet.datasets.evaluation.ground import GroundScores, frame_truth, score
     from gadet.geometry.ground import segment_ground
 
-    truths = [frame_truth(f) for f in frames]
+    grids = [frame_grid(f) for f in frames]
+    truths = [frame_truth(f, g) for f, g in zip(frames, grids, strict=True)]
     out = {}
     for name, kw in settings.items():
         total, joint = GroundScores(), {}
-        for f, truth in zip(frames, truths, strict=True):
-            labels = segment_ground(f.points, **kw)[1]
+        for f, grid, truth in zip(frames, grids, truths, strict=True):
+            labels = segment_ground(f.points, grid, **kw)[1]
             total = total + score(truth, labels)
             for b, (cls, dist) in enumerate(zip(truth.box_names, truth.box_bins, strict=True)):
                 high = truth.leak_box == b
