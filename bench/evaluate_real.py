@@ -41,6 +41,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--name", default="model")
     p.add_argument("--folders", nargs="+", default=["kitti_object", "kitti_object_extra"])
     p.add_argument("--score-threshold", type=float, default=None)
+    p.add_argument("--tta", action="store_true",
+                   help="flip test-time augmentation (CheckpointDetector(flip_tta=True))")
     args = p.parse_args(argv)
 
     from gadet.models.infer import CheckpointDetector
@@ -56,7 +58,8 @@ def main(argv: list[str] | None = None) -> int:
     ckpt = args.ckpt if args.ckpt is not None else pretrained_checkpoint()
     if args.score_threshold is None:
         args.score_threshold = default_score_threshold(ckpt)
-    detector = CheckpointDetector(ckpt, score_threshold=args.score_threshold)
+    detector = CheckpointDetector(ckpt, score_threshold=args.score_threshold,
+                                  flip_tta=args.tta)
     root = chain.sample_data()
     scores = {}
     for name in args.folders:

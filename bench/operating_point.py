@@ -51,6 +51,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="unmatched detections per frame allowed")
     p.add_argument("--kitti-parking", action="store_true",
                    help="the held-out world parks its rows with KITTI's gaps")
+    p.add_argument("--tta", action="store_true",
+                   help="flip test-time augmentation (CheckpointDetector(flip_tta=True))")
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--record", type=Path,
                    default=REPO / "bench" / "results" / "operating_point.json")
@@ -102,7 +104,7 @@ def run(args, work: Path) -> dict:
                                      style="kitti", randomise=True, roadside_clutter=True,
                                      kitti_parking=args.kitti_parking, layout="kitti-object"))
     ckpt = args.ckpt if args.ckpt is not None else pretrained_checkpoint()
-    detector = CheckpointDetector(ckpt)  # no threshold: the sweep applies each
+    detector = CheckpointDetector(ckpt, flip_tta=args.tta)  # no threshold: the sweep applies each
     root = world / "training"
     predict_kitti_object(detector, root, work / "predicted", pictures=False, progress=True)
     rows = sweep(work / "predicted", root, detector.classes)
@@ -114,6 +116,7 @@ def run(args, work: Path) -> dict:
             "world": {"drives": args.drives, "frames": args.frames, "seed": args.seed,
                       "style": "kitti", "randomise": True, "roadside_clutter": True,
                       "kitti_parking": args.kitti_parking, "terrain": "mixed"},
+            "flip_tta": args.tta,
             "frames": full.n_frames, "cars": full.n_targets, "budget": args.budget,
             "chosen_threshold": chosen, "rows": rows,
             "markdown": markdown(rows, chosen, full.n_frames, full.n_targets)}

@@ -6,6 +6,11 @@ cloud as the data module encodes a predicted frame (the checkpoint's own input s
 frame's ground model, the same per-frame rng for the RANSAC plane), runs the detector in eval
 mode and returns :class:`gadet.datasets.shards.detections_mcap.CloudDetections`: boxes in the
 frame the points came in, and the ground heights the model used.
+
+``flip_tta`` also runs the detector on the cloud mirrored across the x-z plane (``y -> -y``,
+the training flip) and fuses the two views (:func:`fuse_flip_views`): a box found in both keeps
+the better-scoring view's geometry and the mean of the two scores, a box found in one view half
+its score. Twice the time a frame.
 """
 
 from __future__ import annotations
@@ -18,7 +23,10 @@ import torch
 
 from gadet.datasets.shards.detections_mcap import CloudDetections, GroundLayer
 
-__all__ = ["CheckpointDetector", "kitti_objects"]
+__all__ = ["CheckpointDetector", "fuse_flip_views", "kitti_objects", "unflip_boxes"]
+
+#: BEV IoU at which a box of the mirrored view is the same object as one of the plain view.
+FLIP_MATCH_IOU = 0.5
 
 
 class CheckpointDetector:
@@ -36,11 +44,14 @@ class CheckpointDetector:
     score_threshold : float
         Detections scoring below it are dropped (default 0: all that the model returns, whose
         own floor is its second stage's ``score_threshold``). The shipped weights' operating
-        threshold is :func:`gadet.models.pretrained.default_score_threshold`.
+        threshold is :func:`gadet.models.pretrained.default_score_threshold`; with
+        ``flip_tta``, applied to the fused scores.
+    flip_tta : bool
+        Fuse the detections of the cloud and of its mirror image (module docstring).
     """
 
     def __init__(self, ckpt_path: str | os.PathLike, *, device: str = "cpu", seed: int = 0,
-                 score_threshold: float = 0.0):
+                 score_threshold: float = 0.0, flip_tta: bool = False):
         from gadet.models.data.encoder import FrameEncoder
         from gadet.models.lit import GroundAwareDetector
 
@@ -56,6 +67,7 @@ class CheckpointDetector:
         self.device = torch.device(device)
         self.seed = int(seed)
         self.score_threshold = float(score_threshold)
+        self.flip_tta = bool(flip_tta)
         self.encoder = FrameEncoder(module.transform_settings, seed=seed)
         self.classes: tuple[str, ...] = tuple(module.classes)
 
@@ -89,22 +101,93 @@ class CheckpointDetector:
         -------
         CloudDetections
         """
+        pts = np.asarray(points, np.float32).reshape(-1, 4)
+        boxes, scores, labels, model = self._detect(pts, name)
+        if self.flip_tta:
+            mirrored = pts.copy()
+            mirrored[:, 1] *= -1
+            b, s, c, _ = self._detect(mirrored, name)
+            boxes, scores, labels = fuse_flip_views((boxes, scores, labels),
+                                                    (unflip_boxes(b), s, c))
+        keep = scores >= self.score_threshold
+        boxes, scores, labels = boxes[keep], scores[keep], labels[keep]
+        return CloudDetections(boxes=boxes, scores=scores,
+                               names=tuple(self.classes[int(c)] for c in labels),
+                               ground=self.ground_layer(model))
+
+
+    def _detect(self, points: np.ndarray, name: str):
+        """``(boxes, scores, labels, ground model)`` of one (N, 4) cloud, unthresholded."""
         from gadet.models.data.encoder import collate
 
         enc = self.encoder
         rng = np.random.default_rng([self.seed, zlib.crc32(name.encode())])
-        pts = enc.crop_points(np.asarray(points, np.float32).reshape(-1, 4))
+        pts = enc.crop_points(points)
         model = enc.ground_model(pts, rng=rng, filled=False)
         encoded = enc.encode(pts, np.zeros((0, 7), np.float32), [], frame_id=name,
                              ground=model, cropped=True)
         batch = collate([encoded]).to(self.device)
         (det,) = self.module(batch)
         boxes, scores, labels = det.numpy()
-        keep = scores >= self.score_threshold
-        boxes, scores, labels = boxes[keep], scores[keep], labels[keep]
-        return CloudDetections(boxes=boxes, scores=scores,
-                               names=tuple(self.classes[int(c)] for c in labels),
-                               ground=self.ground_layer(model))
+        return boxes, scores, labels, model
+
+
+def unflip_boxes(boxes: np.ndarray) -> np.ndarray:
+    """Boxes found in a cloud mirrored across the x-z plane, in the cloud's own frame:
+    ``y -> -y`` and ``yaw -> -yaw`` (wrapped to [-pi, pi)); a copy."""
+    from gadet.geometry.boxes import wrap_angle
+
+    out = np.array(boxes, dtype=np.float32, copy=True).reshape(-1, 7)
+    out[:, 1] *= -1
+    out[:, 6] = wrap_angle(-out[:, 6])
+    return out
+
+
+def fuse_flip_views(plain: tuple, mirrored: tuple, *,
+                    iou: float = FLIP_MATCH_IOU) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Fuse the detections of a cloud and of its mirror image (both in the cloud's frame).
+
+    The boxes of both views, best score first, are taken greedily: each takes the best-scoring
+    box of the other view with the same class and BEV IoU >= ``iou`` that no box has taken. A
+    pair keeps the better box and the mean of its two scores; a box that pairs with none keeps
+    half its score (the other view's score for it is 0).
+
+    Parameters
+    ----------
+    plain, mirrored : (boxes (M, 7), scores (M,), labels (M,))
+
+    Returns
+    -------
+    boxes (K, 7) float32, scores (K,) float32, labels (K,) int64
+        Best fused score first.
+    """
+    from gadet.geometry.boxes import iou_bev
+
+    boxes = np.concatenate([np.asarray(plain[0], np.float32).reshape(-1, 7),
+                            np.asarray(mirrored[0], np.float32).reshape(-1, 7)])
+    scores = np.concatenate([np.asarray(plain[1], np.float32), np.asarray(mirrored[1], np.float32)])
+    labels = np.concatenate([np.asarray(plain[2], np.int64), np.asarray(mirrored[2], np.int64)])
+    view = np.repeat([0, 1], [len(plain[1]), len(mirrored[1])])
+    if len(boxes) == 0:
+        return boxes, scores, labels
+    overlap = np.asarray(iou_bev(boxes.astype(np.float64), boxes.astype(np.float64)))
+    taken = np.zeros(len(boxes), dtype=bool)
+    keep, fused = [], []
+    for k in np.argsort(-scores, kind="stable"):
+        if taken[k]:
+            continue
+        taken[k] = True
+        other = ((view != view[k]) & (labels == labels[k]) & ~taken & (overlap[k] >= iou))
+        partner = 0.0
+        if other.any():
+            j = np.flatnonzero(other)[np.argmax(scores[other])]
+            taken[j] = True
+            partner = float(scores[j])
+        keep.append(k)
+        fused.append(0.5 * (float(scores[k]) + partner))
+    order = np.argsort(-np.asarray(fused), kind="stable")
+    idx = np.asarray(keep)[order]
+    return boxes[idx], np.asarray(fused, np.float32)[order], labels[idx]
 
 
 def kitti_objects(det: CloudDetections, classes, calib=None,
