@@ -115,7 +115,6 @@ class CheckpointDetector:
                                names=tuple(self.classes[int(c)] for c in labels),
                                ground=self.ground_layer(model))
 
-
     def _detect(self, points: np.ndarray, name: str):
         """``(boxes, scores, labels, ground model)`` of one (N, 4) cloud, unthresholded."""
         from gadet.models.data.encoder import collate
