@@ -281,7 +281,7 @@ def lowering_of(blocks, b_x, b_y, n_y, coarse, z0, q, grid) -> Lowering:
     from gadet.geometry.coarse_ground import _EMPTY as empty
     from gadet.geometry.coarse_ground import _FAR, coarse_heights, far_blocks, slope_steps
 
-    block, window_blocks, max_rise_m, slope = coarse[:4]
+    block, max_rise_m, slope = coarse.block, coarse.max_rise_m, coarse.slope
     # close_and_filter: the pit fill on unshifted codes (INT16_MIN empty), then the window min
     with np.errstate(over="ignore"):
         blocks += np.int16(1)
@@ -290,7 +290,7 @@ def lowering_of(blocks, b_x, b_y, n_y, coarse, z0, q, grid) -> Lowering:
         blocks -= np.int16(1)
     codes = np.empty_like(blocks)
     scratch = np.empty_like(blocks)
-    window_min(blocks, b_x, b_y, window_blocks, scratch, codes)
+    window_min(blocks, b_x, b_y, coarse.window_blocks, scratch, codes)
     if coarse.far_window_blocks is not None:  # a wider window far out
         wide = np.empty_like(blocks)
         window_min(blocks, b_x, b_y, coarse.far_window_blocks, scratch, wide)
