@@ -434,7 +434,7 @@ def main(argv: list[str] | None = None) -> dict:
                      "segmentation": _evaluate(sel, source, methods=("ground_surface",),
                                                **SEGMENTATION),
                      "segmentation_no_slope": _scores(sel, **SEGMENTATION, coarse_slope=None,
-                                   coarse_far_window_m=None),
+                                                      coarse_far_window_m=None),
                      "segmentation_one_window": _scores(sel, **SEGMENTATION,
                                                         coarse_far_window_m=None),
                      "timing": _summary(runs, part)}
@@ -454,7 +454,7 @@ def main(argv: list[str] | None = None) -> dict:
         "settings": SYNTHETIC, "report": _evaluate(syn_frames, source),
         "segmentation": _evaluate(syn_frames, source, methods=("ground_surface",), **SEGMENTATION),
         "segmentation_no_slope": _scores(syn_frames, **SEGMENTATION, coarse_slope=None,
-                                   coarse_far_window_m=None),
+                                         coarse_far_window_m=None),
         "segmentation_one_window": _scores(syn_frames, **SEGMENTATION, coarse_far_window_m=None),
         "timing": _summary(_timing_runs(lambda: _methods(**SEGMENTATION), syn_clouds, args.runs,
                                         args.repeats)),
