@@ -20,7 +20,10 @@ below the HDL-64E's, with the tall one 1.9 (the record of 2026-12-22). Per rig:
   is left is labelled objects within 0.25 m of the ground (the foot of walls, kerb-high
   vegetation, tyres);
 - the segmentation setting's false positives by their height above the true ground (within
-  the tolerance, or above it: a surface that rides on the object) and by class.
+  the tolerance, or above it: a surface that rides on the object) and by class;
+- for each spinning sensor but the HDL-64E, the segmentation setting with its far window begun
+  at the sensor's own ring spacing (:func:`ring_spacing_far_range_m`; tried, not the default):
+  the setting begins it at 32 m, where the HDL-64E's rings lie about 3.3 m apart on flat ground.
 
 The terrain is drawn again from the drive's seed, as ``simulate_drive`` draws it first; the
 labelled ground points must lie on it (median distance <= 2 cm), or the script stops.
@@ -53,6 +56,9 @@ SETTINGS = {"paper": {}, "segmentation, no slope": {**SEGMENTATION, "coarse_slop
                                                      "coarse_far_window_m": None},
             "segmentation, one window": {**SEGMENTATION, "coarse_far_window_m": None},
             "segmentation": dict(SEGMENTATION)}
+#: The sensor whose ring spacing at the far window's range (32 m) the other sensors' far windows
+#: are matched to.
+REFERENCE_SENSOR = "hdl64e"
 
 
 def true_ground_height(frame, kind: str, seed: int) -> np.ndarray:
@@ -101,7 +107,52 @@ def _false_positives(fp, height, cls) -> dict:
     return {"by_height_above_true_ground": by_height, "by_class": by_class}
 
 
-def evaluate_rig(frame, kind: str, seed: int, z_band=None) -> dict:
+def ring_ranges_m(elevation_rad: np.ndarray, height_m: float) -> np.ndarray:
+    """(R,) float64: where each downward beam of a level spinning lidar ``height_m`` above flat
+    ground meets it (BEV range, metres), nearest first."""
+    down = np.asarray(elevation_rad, np.float64)
+    down = down[down < 0]
+    return np.sort(height_m / np.tan(-down))
+
+
+def ring_gap_m(elevation_rad: np.ndarray, height_m: float, range_m: float) -> float:
+    """The distance between the two rings on either side of ``range_m`` (metres)."""
+    r = ring_ranges_m(elevation_rad, height_m)
+    k = int(np.searchsorted(r, range_m))
+    if not 0 < k < len(r):
+        raise ValueError(f"no ring on both sides of {range_m} m")
+    return float(r[k] - r[k - 1])
+
+
+def ring_spacing_far_range_m(elevation_rad: np.ndarray, height_m: float,
+                             gap_m: float) -> float | None:
+    """The range of the nearest ring whose gap to the next is at least ``gap_m`` (metres), or
+    None when no gap is that wide."""
+    r = ring_ranges_m(elevation_rad, height_m)
+    wide = np.flatnonzero(np.diff(r) >= gap_m)
+    return float(r[wide[0]]) if len(wide) else None
+
+
+def ring_spacing_ranges() -> dict[str, float]:
+    """Each spinning catalogue sensor's (not the reference's) :func:`ring_spacing_far_range_m`
+    for the reference sensor's ring gap at ``DEFAULT_COARSE_FAR_RANGE_M``."""
+    from gadet.datasets.synthetic.sensor import RotatingLidar
+    from gadet.datasets.synthetic.sensors import make_sensor
+    from gadet.geometry.coarse_ground import DEFAULT_COARSE_FAR_RANGE_M
+
+    ref = make_sensor(REFERENCE_SENSOR)
+    gap = ring_gap_m(ref.elevation_rad, ref.height_m, DEFAULT_COARSE_FAR_RANGE_M)
+    out = {}
+    for name in SENSORS:
+        sensor = make_sensor(name)
+        if name != REFERENCE_SENSOR and isinstance(sensor, RotatingLidar):
+            r = ring_spacing_far_range_m(sensor.elevation_rad, sensor.height_m, gap)
+            if r is not None:
+                out[name] = r
+    return out
+
+
+def evaluate_rig(frame, kind: str, seed: int, z_band=None, far_range_m=None) -> dict:
     from gadet.datasets.evaluation.ground import evaluation_region_mask, leak_mask
     from gadet.datasets.semantickitti import is_ground_label, semantic_class
     from gadet.geometry.grid import BevGrid
@@ -124,6 +175,11 @@ def evaluate_rig(frame, kind: str, seed: int, z_band=None) -> dict:
     if z_band is not None:  # what the default band gives, for the record
         pred = segment_ground(frame.points, **SETTINGS["segmentation"])[1]
         out["segmentation, default z band"] = _scores(pred, ground, region, leak)
+    if far_range_m is not None:  # tried, not the default
+        pred = segment_ground(frame.points, grid, **SETTINGS["segmentation"],
+                              coarse_far_range_m=far_range_m)[1]
+        out["segmentation, far window at ring spacing"] = {
+            "coarse_far_range_m": far_range_m, **_scores(pred, ground, region, leak)}
     out["true_ground_bound"] = _scores(height <= TOLERANCE_M, ground, region, leak)
     return out
 
@@ -153,8 +209,9 @@ def markdown(rows: dict) -> str:
 
     lines = ["| world / rig | z band (m) | paper F1 | seg., no slope F1 | seg., one window F1 | "
              "seg. F1 (P) | seg. F1 against the HDL-64E's | seg. F1, default z band | "
-             "true-ground bound F1 (P) | seg. FP within 0.25 m of the true ground | above |",
-             "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+             "true-ground bound F1 (P) | seg. FP within 0.25 m of the true ground | above | "
+             "seg. F1, far window at the ring spacing (from) |",
+             "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for key, r in rows.items():
         s = r["settings"]
         fp = r["false_positives"]["by_height_above_true_ground"]
@@ -162,13 +219,15 @@ def markdown(rows: dict) -> str:
         z = r["z_band_m"]
         band = "default" if z is None else f"{z[0]:g} to {z[1]:g}"
         default_band = r.get("segmentation, default z band", {}).get("f1")
+        ring = r.get("segmentation, far window at ring spacing")
+        ring = "-" if ring is None else f"{f(ring['f1'])} ({ring['coarse_far_range_m']:.1f} m)"
         lines.append(
             f"| {key} | {band} | {f(s['paper']['f1'])} | {f(s['segmentation, no slope']['f1'])} | "
             f"{f(s['segmentation, one window']['f1'])} | "
             f"{f(s['segmentation']['f1'])} ({f(s['segmentation']['precision'])}) | "
             f"{delta(key, r)} | {f(default_band)} | "
             f"{f(r['true_ground_bound']['f1'])} ({f(r['true_ground_bound']['precision'])}) | "
-            f"{within:,} | {sum(fp.values()) - within:,} |")
+            f"{within:,} | {sum(fp.values()) - within:,} | {ring} |")
     return "\n".join(lines)
 
 
@@ -177,10 +236,12 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--out", type=Path, default=REPO / "bench" / "results" /
                         "ground_rigs.json")
     args = parser.parse_args(argv)
-    rows = {f"{kind}/{name}": evaluate_rig(frame, kind, seed, band)
+    ring_ranges = ring_spacing_ranges()
+    rows = {f"{kind}/{name}": evaluate_rig(frame, kind, seed, band, ring_ranges.get(name))
             for kind, seed, band, name, frame in _frames()}
     report = {**record_head("ground_rigs", argv), "tolerance_m": TOLERANCE_M,
-              "settings": SETTINGS, "rigs": rows, "markdown": markdown(rows)}
+              "settings": SETTINGS, "ring_spacing_far_range_m": ring_ranges, "rigs": rows,
+              "markdown": markdown(rows)}
     write_record(args.out, report)
     return report
 
