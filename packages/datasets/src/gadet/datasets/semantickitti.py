@@ -15,13 +15,13 @@ vegetation (70) is counted apart, as in Patchwork++'s protocol.
 from __future__ import annotations
 
 import os
-from collections.abc import Iterator
 from os import PathLike
 from pathlib import Path
 
 import numpy as np
 
-from gadet.datasets.errors import DataFormatError, FrameNotFoundError
+from gadet.datasets.errors import DataFormatError
+from gadet.datasets.folder import FrameFolder
 from gadet.datasets.frame import Frame, ObjectMeta
 from gadet.datasets.kitti.object import read_velodyne
 
@@ -75,7 +75,7 @@ def _sequence_name(sequence: str | int) -> str:
     return f"{int(text):02d}"
 
 
-class SemanticKittiSequence:
+class SemanticKittiSequence(FrameFolder):
     """The scans of one SemanticKITTI sequence.
 
     Parameters
@@ -93,6 +93,8 @@ class SemanticKittiSequence:
     from ``times.txt`` where that file exists.
     """
 
+    frames_noun = "sequence"
+
     def __init__(
         self, root: str | PathLike, sequence: str | int, *, drop_nonfinite: bool = False
     ) -> None:
@@ -105,31 +107,11 @@ class SemanticKittiSequence:
             raise DataFormatError("expected a SemanticKITTI sequence with velodyne/",
                                   path=self.folder)
         self.drop_nonfinite = drop_nonfinite
-        self.frame_ids: list[str] = sorted(p.stem for p in velodyne.glob("*.bin"))
-        self._index = {fid: i for i, fid in enumerate(self.frame_ids)}
+        self._set_frame_ids(sorted(p.stem for p in velodyne.glob("*.bin")))
         self.times_s: np.ndarray | None = None
         times = self.folder / "times.txt"
         if times.is_file():
             self.times_s = _read_times(times)
-
-    def __len__(self) -> int:
-        return len(self.frame_ids)
-
-    def __iter__(self) -> Iterator[Frame]:
-        for fid in self.frame_ids:
-            yield self[fid]
-
-    def _frame_id(self, key: int | str) -> str:
-        if isinstance(key, (int, np.integer)):
-            if not -len(self) <= key < len(self):
-                raise FrameNotFoundError(
-                    f"frame index {key} out of range for {len(self)} frames", path=self.folder
-                )
-            return self.frame_ids[key]
-        key = str(key)
-        if key not in self._index:
-            raise FrameNotFoundError(f"no frame {key!r} in this sequence", path=self.folder)
-        return key
 
     def label_path(self, frame_id: str) -> Path:
         return self.folder / "labels" / f"{frame_id}.label"

@@ -22,13 +22,14 @@ from __future__ import annotations
 import os
 import struct
 import warnings
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from os import PathLike
 from pathlib import Path
 
 import numpy as np
 
 from gadet.datasets.errors import DataFormatError, FrameNotFoundError
+from gadet.datasets.folder import FrameFolder
 from gadet.datasets.frame import Frame, ObjectMeta
 from gadet.datasets.kitti.calib import KittiCalib, read_calib
 from gadet.datasets.kitti.convert import boxes_camera_to_lidar, project_to_image
@@ -265,7 +266,7 @@ def objects_to_meta(objects: Sequence[KittiObject]) -> ObjectMeta:
     )
 
 
-class KittiObjectDataset:
+class KittiObjectDataset(FrameFolder):
     """Frames of one KITTI object split folder, in the lidar frame.
 
     Parameters
@@ -310,6 +311,8 @@ class KittiObjectDataset:
     empty (a covered sensor, a dropped packet) and every stage handles ``(0, 4)``.
     """
 
+    frames_noun = "dataset"
+
     def __init__(
         self,
         root: str | PathLike,
@@ -343,27 +346,7 @@ class KittiObjectDataset:
             frame_ids = read_split(ids)
         else:
             frame_ids = [str(i) for i in ids]
-        self.frame_ids: list[str] = frame_ids
-        self._index = {fid: i for i, fid in enumerate(frame_ids)}
-
-    def __len__(self) -> int:
-        return len(self.frame_ids)
-
-    def __iter__(self) -> Iterator[Frame]:
-        for fid in self.frame_ids:
-            yield self[fid]
-
-    def _frame_id(self, key: int | str) -> str:
-        if isinstance(key, (int, np.integer)):
-            if not -len(self) <= key < len(self):
-                raise FrameNotFoundError(
-                    f"frame index {key} out of range for {len(self)} frames", path=self.folder
-                )
-            return self.frame_ids[key]
-        key = str(key)
-        if key not in self._index:
-            raise FrameNotFoundError(f"no frame {key!r} in this dataset", path=self.folder)
-        return key
+        self._set_frame_ids(frame_ids)
 
     def path(self, kind: str, frame_id: str) -> Path:
         """The file of ``kind`` (velodyne, label_2, calib, image_2, planes) for ``frame_id``."""

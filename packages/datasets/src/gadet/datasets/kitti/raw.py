@@ -32,7 +32,7 @@ import calendar
 import re
 import time
 import xml.etree.ElementTree as ET
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from os import PathLike
 from pathlib import Path
@@ -41,7 +41,8 @@ import numpy as np
 from defusedxml import DefusedXmlException
 from defusedxml.ElementTree import DefusedXMLParser
 
-from gadet.datasets.errors import DataFormatError, FrameNotFoundError
+from gadet.datasets.errors import DataFormatError
+from gadet.datasets.folder import FrameFolder
 from gadet.datasets.frame import Frame, ObjectMeta
 from gadet.datasets.kitti.calib import KittiCalib, read_raw_calib
 from gadet.datasets.kitti.object import read_velodyne
@@ -441,7 +442,7 @@ def drive_folder_name(date: str, drive: str | int) -> str:
     return f"{date}_drive_{int(drive):04d}_sync"
 
 
-class KittiRawDrive:
+class KittiRawDrive(FrameFolder):
     """The frames of one KITTI raw drive, full 360 degree sweeps labelled from the tracklets.
 
     Parameters
@@ -467,6 +468,13 @@ class KittiRawDrive:
     scan; an empty scan without boxes is a valid empty frame, ``(0, 4)`` points.
     """
 
+    frames_noun = "drive"
+
+    @property
+    def frames_dir(self) -> Path:
+        """The drive's folder, which the errors name."""
+        return self.drive_dir
+
     def __init__(
         self, root: str | PathLike, date: str, drive: str | int, *, drop_nonfinite: bool = False
     ) -> None:
@@ -480,13 +488,12 @@ class KittiRawDrive:
             raise DataFormatError("expected a KITTI raw drive with velodyne_points/data/",
                                   path=self.drive_dir)
         self.drop_nonfinite = drop_nonfinite
-        self.frame_ids: list[str] = sorted(p.stem for p in (velo / "data").glob("*.bin"))
+        self._set_frame_ids(sorted(p.stem for p in (velo / "data").glob("*.bin")))
         bad = [f for f in self.frame_ids if not f.isdigit()]
         if bad:
             raise DataFormatError(
                 f"expected numeric frame names, got {bad[0]!r}", path=velo / "data"
             )
-        self._index = {fid: i for i, fid in enumerate(self.frame_ids)}
         stamps_path = velo / "timestamps.txt"
         if not stamps_path.is_file():
             raise DataFormatError("timestamps file missing", path=stamps_path)
@@ -500,25 +507,6 @@ class KittiRawDrive:
         xml = self.drive_dir / "tracklet_labels.xml"
         self.tracklets: list[Tracklet] = read_tracklets(xml) if xml.is_file() else []
         self._by_frame = _frame_index(self.tracklets)
-
-    def __len__(self) -> int:
-        return len(self.frame_ids)
-
-    def __iter__(self) -> Iterator[Frame]:
-        for fid in self.frame_ids:
-            yield self[fid]
-
-    def _frame_id(self, key: int | str) -> str:
-        if isinstance(key, (int, np.integer)):
-            if not -len(self) <= key < len(self):
-                raise FrameNotFoundError(
-                    f"frame index {key} out of range for {len(self)} frames", path=self.drive_dir
-                )
-            return self.frame_ids[key]
-        key = str(key)
-        if key not in self._index:
-            raise FrameNotFoundError(f"no frame {key!r} in this drive", path=self.drive_dir)
-        return key
 
     def labels_at(self, frame: int) -> TrackletLabels:
         """The tracklet boxes at raw frame number ``frame``."""
