@@ -289,7 +289,7 @@ def coarse_heights(coarse_codes: np.ndarray, *, z0: np.float32, quantum: np.floa
     return coarse, coarse + np.float32(max_rise_m)
 
 
-def slope_caps(coarse_codes: np.ndarray, coarse: tuple, *, cell_size_m: float,
+def slope_caps(coarse_codes: np.ndarray, coarse: CoarseSetting, *, cell_size_m: float,
                z0: np.float32, quantum: np.float32) -> np.ndarray | None:
     """The slope-limited coarse ground plus ``max_rise_m`` (float32 heights, the blocks' shape),
     the cap of :func:`lower_onto_coarse`; None when ``coarse`` (:func:`coarse_setting`) has no

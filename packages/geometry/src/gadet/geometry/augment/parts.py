@@ -25,7 +25,7 @@ import numpy as np
 
 from gadet.geometry.boxes import points_in_boxes
 
-__all__ = ["PART_NAMES", "PartParams", "box_parts", "drop_object_parts"]
+__all__ = ["PART_NAMES", "PartParams", "box_parts", "check_part_settings", "drop_object_parts"]
 
 #: The six parts of a box, by index: the pyramids from its centre to its faces.
 PART_NAMES = ("front", "back", "left", "right", "top", "bottom")
@@ -80,6 +80,26 @@ def box_parts(points: np.ndarray, box: np.ndarray) -> np.ndarray:
     return 2 * axis + negative
 
 
+def check_part_settings(drop_p: float, sparsify_p: float, keep_range: tuple[float, float], *,
+                        owner: str = "drop_object_parts", prefix: str = "") -> None:
+    """Refuse what :func:`drop_object_parts` refuses, before any frame is read.
+
+    Raises
+    ------
+    ValueError
+        For ``drop_p`` or ``sparsify_p`` outside [0, 1], or a ``keep_range`` that is not
+        ``0 <= low <= high <= 1``; the message starts with ``owner`` and names each parameter
+        with ``prefix`` (as the caller spells it).
+    """
+    for name, p in (("drop_p", drop_p), ("sparsify_p", sparsify_p)):
+        if not 0.0 <= p <= 1.0:
+            raise ValueError(f"{owner}: {prefix}{name} must be in [0, 1], got {p}")
+    lo, hi = keep_range
+    if not 0.0 <= lo <= hi <= 1.0:
+        raise ValueError(f"{owner}: {prefix}keep_range must be 0 <= low <= high <= 1, "
+                         f"got {keep_range}")
+
+
 def drop_object_parts(
     points: np.ndarray,
     boxes: np.ndarray,
@@ -121,13 +141,8 @@ def drop_object_parts(
     ValueError
         For a probability outside [0, 1] or a bad ``keep_range``.
     """
-    for name, p in (("drop_p", drop_p), ("sparsify_p", sparsify_p)):
-        if not 0.0 <= p <= 1.0:
-            raise ValueError(f"drop_object_parts: {name} must be in [0, 1], got {p}")
+    check_part_settings(drop_p, sparsify_p, keep_range)
     lo, hi = keep_range
-    if not 0.0 <= lo <= hi <= 1.0:
-        raise ValueError(f"drop_object_parts: keep_range must be 0 <= low <= high <= 1, "
-                         f"got {keep_range}")
     boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 7)
     m = len(boxes)
     dropped = np.full(m, -1, dtype=np.int64)

@@ -71,14 +71,10 @@ class AugmentSettings:
     part_keep_range: tuple[float, float] = (0.2, 0.8)
 
     def __post_init__(self) -> None:
-        for name in ("part_drop_p", "part_sparsify_p"):
-            if not 0.0 <= getattr(self, name) <= 1.0:
-                raise ValueError(
-                    f"AugmentSettings: {name} must be in [0, 1], got {getattr(self, name)}")
-        k_lo, k_hi = self.part_keep_range
-        if not 0.0 <= k_lo <= k_hi <= 1.0:
-            raise ValueError("AugmentSettings: part_keep_range must be 0 <= low <= high <= 1, "
-                             f"got {self.part_keep_range}")
+        from gadet.geometry.augment.parts import check_part_settings
+
+        check_part_settings(self.part_drop_p, self.part_sparsify_p, self.part_keep_range,
+                            owner="AugmentSettings", prefix="part_")
         if not 0.0 <= self.flip_p <= 1.0:
             raise ValueError(f"AugmentSettings: flip_p must be in [0, 1], got {self.flip_p}")
         if self.rotation_max_rad < 0:
