@@ -5,11 +5,14 @@ Usage::
 
     .venv/bin/python bench/operating_point.py [--ckpt CKPT] [--out runs/operating_point]
         [--drives 24] [--frames 4] [--seed 777] [--budget 0.3] [--kitti-parking]
+        [--kerb-walls P]
 
 1. simulates ``--drives`` held-out drives of the world the shipped weights were trained on last
    (``kitti`` style, domain randomisation, roadside clutter, terrain ``mixed``; with
-   ``--kitti-parking``, KITTI's gaps between parked cars) with a seed of their own (the training
-   drives' seeds derive from seed 0; ``drive_seed``), in the KITTI object layout;
+   ``--kitti-parking``, KITTI's gaps between parked cars; with ``--kerb-walls P``, facades,
+   walls, fences and hedges behind narrow sidewalks on a share ``P`` of the road sides) with a
+   seed of their own (the training drives' seeds derive from seed 0; ``drive_seed``), in the
+   KITTI object layout;
 2. runs the checkpoint on them with no threshold (``gadet.models.kitti_predict``, camera view);
 3. for each threshold on a 0.05 grid from 0.05 to 0.95, scores what is left as
    ``bench/evaluate_real.py`` scores real frames: recall at BEV IoU 0.5 and 0.7 of the Cars with
@@ -51,6 +54,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="unmatched detections per frame allowed")
     p.add_argument("--kitti-parking", action="store_true",
                    help="the held-out world parks its rows with KITTI's gaps")
+    p.add_argument("--kerb-walls", type=float, default=0.0, metavar="P",
+                   help="the held-out world's probability per road side of kerb walls")
     p.add_argument("--tta", action="store_true",
                    help="flip test-time augmentation (CheckpointDetector(flip_tta=True))")
     p.add_argument("--workers", type=int, default=2)
@@ -102,7 +107,8 @@ def run(args, work: Path) -> dict:
         chain.run(chain.simulate_cmd(world, drives=args.drives, frames=args.frames,
                                      seed=args.seed, terrain="mixed", workers=args.workers,
                                      style="kitti", randomise=True, roadside_clutter=True,
-                                     kitti_parking=args.kitti_parking, layout="kitti-object"))
+                                     kitti_parking=args.kitti_parking, layout="kitti-object",
+                                     kerb_walls=args.kerb_walls))
     ckpt = args.ckpt if args.ckpt is not None else pretrained_checkpoint()
     detector = CheckpointDetector(ckpt, flip_tta=args.tta)  # no threshold: the sweep applies each
     root = world / "training"
@@ -115,7 +121,8 @@ def run(args, work: Path) -> dict:
     return {**record_head("operating_point", sys.argv[1:]), "ckpt": str(shown),
             "world": {"drives": args.drives, "frames": args.frames, "seed": args.seed,
                       "style": "kitti", "randomise": True, "roadside_clutter": True,
-                      "kitti_parking": args.kitti_parking, "terrain": "mixed"},
+                      "kitti_parking": args.kitti_parking, "kerb_walls": args.kerb_walls,
+                      "terrain": "mixed"},
             "flip_tta": args.tta,
             "frames": full.n_frames, "cars": full.n_targets, "budget": args.budget,
             "chosen_threshold": chosen, "rows": rows,

@@ -5,13 +5,15 @@ Usage::
 
     .venv/bin/python bench/sim_to_real.py [--out runs/sim_to_real] [--drives 100] [--frames 8]
         [--seed 0] [--workers 2] [--steps N] [--style kitti|default] [--no-randomise]
-        [--roadside-clutter] [--kitti-parking] [--resume CKPT | --init CKPT]
+        [--roadside-clutter] [--kitti-parking] [--kerb-walls P] [--resume CKPT | --init CKPT]
         [--object-parts] [--learning-rate LR] [--lr-decay-steps N] [--dry-run]
 
 1. simulates ``--drives`` drives of ``--frames`` frames in the ``kitti`` world style with
    per-drive domain randomisation (``pipelines/simulate.py --style kitti --randomise``, terrain
    ``mixed``, fixed ``--seed``; ``--roadside-clutter`` adds hedges, porous shrubs, undergrowth
-   and kerb-side objects, ``--kitti-parking`` parks rows with KITTI's gaps between neighbours);
+   and kerb-side objects, ``--kitti-parking`` parks rows with KITTI's gaps between neighbours,
+   ``--kerb-walls P`` puts facades, walls, fences and hedges at the back of narrow sidewalks on
+   a share ``P`` of the road sides);
 2. builds the shards and the GT database (``pipelines/build_shards.py``);
 3. trains on them alone (``pipelines/train.py fit --config configs/sim_to_real.yaml``), never on
    a real label, and copies the last checkpoint to ``<out>/model.ckpt``; ``--resume CKPT``
@@ -81,6 +83,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="hedges, porous shrubs, undergrowth and kerb-side objects in the world")
     p.add_argument("--kitti-parking", action="store_true",
                    help="parked rows with KITTI's gaps between neighbours in the world")
+    p.add_argument("--kerb-walls", type=float, default=0.0, metavar="P",
+                   help="probability per road side of facades, walls, fences and hedges at the "
+                   "back of a narrow sidewalk (default 0)")
     p.add_argument("--resume", type=Path, default=None,
                    help="continue this checkpoint's training to --steps on the world under "
                    "--out (simulated and sharded first where missing, then reused)")
@@ -117,7 +122,8 @@ def commands(args) -> dict[str, list[str]]:
                                        seed=args.seed, terrain="mixed", workers=args.workers,
                                        style=args.style, randomise=not args.no_randomise,
                                        roadside_clutter=args.roadside_clutter,
-                                       kitti_parking=args.kitti_parking),
+                                       kitti_parking=args.kitti_parking,
+                                       kerb_walls=args.kerb_walls),
         "build shards": chain.build_cmd("synthetic", world, shards, workers=args.workers),
         "train": fit,
     }

@@ -94,12 +94,13 @@ def python(script: str, *args) -> list[str]:
 def simulate_cmd(out: Path, *, drives: int, frames: int, seed: int, terrain: str = "hilly",
                  workers: int = 2, style: str = "default", randomise: bool = False,
                  roadside_clutter: bool = False, layout: str | None = None,
-                 kitti_parking: bool = False) -> list[str]:
+                 kitti_parking: bool = False, kerb_walls: float = 0.0) -> list[str]:
     styled = ([] if style == "default" else ["--style", style]) + (
         [] if layout is None else ["--layout", layout]) + (
         ["--randomise"] if randomise else []) + (
         ["--roadside-clutter"] if roadside_clutter else []) + (
-        ["--kitti-parking"] if kitti_parking else [])
+        ["--kitti-parking"] if kitti_parking else []) + (
+        ["--kerb-walls", kerb_walls] if kerb_walls else [])
     return python("simulate.py", "--out", out, "--drives", drives, "--frames", frames,
                   "--terrain", terrain, "--seed", seed, "--workers", workers, *styled)
 

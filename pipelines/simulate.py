@@ -7,7 +7,8 @@ Usage::
         --terrain hilly --seed 0 [--layout kitti-raw|kitti-object] [--workers 2] \
         [--azimuth-steps 2000] [--bev-png docs/synthetic_bev.png] \
         [--sensor vlp16|vlp32c|hdl64e|os1_128|livox_mid40 | --rig configs/rigs/two_vlp32c_roof.yaml]
-        [--style default|kitti [--randomise] [--roadside-clutter] [--kitti-parking]]
+        [--style default|kitti [--randomise] [--roadside-clutter] [--kitti-parking]
+         [--kerb-walls P]]
 
 ``kitti-raw`` writes ``<out>/2030_01_01/2030_01_01_drive_<nnnn>_sync/`` drives in the raw
 devkit's layout (read them with ``gadet.datasets.kitti.raw.KittiRawDrive(out, "2030_01_01",
@@ -36,8 +37,11 @@ tilt, beams, intensity scale, noise, object density), seeded by ``--seed``.
 ``--roadside-clutter`` adds hedges, porous shrubs, undergrowth and kerb-side objects, the things
 of a car's size that are not cars (``gadet.datasets.synthetic.roadside``). ``--kitti-parking``
 parks the cars of each row bumper to bumper with the gaps between neighbours in KITTI's labels
-(``gadet.datasets.synthetic.kitti_gaps``) instead of one car per 5.9 m slot. The default style
-is the first world, unchanged.
+(``gadet.datasets.synthetic.kitti_gaps``) instead of one car per 5.9 m slot. ``--kerb-walls P``
+makes each side of each drive's road, with probability ``P``, an old-town kerb: a sidewalk of 0.3
+to 1.2 m with facades, garden walls, fences and hedges at its back
+(``gadet.datasets.synthetic.roadside.kerb_walls``). The default style is the first world,
+unchanged.
 """
 
 from __future__ import annotations
@@ -57,7 +61,7 @@ from gadet.datasets.synthetic.rig import load_rig, single_sensor_rig
 from gadet.datasets.synthetic.sensors import SENSORS
 from gadet.datasets.synthetic.style import STYLES, make_style
 from gadet.datasets.synthetic.writers import LAYOUTS
-from pipelines._args import positive_int
+from pipelines._args import positive_int, probability
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -84,6 +88,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="hedges, porous shrubs, undergrowth and kerb-side objects (kitti style)")
     p.add_argument("--kitti-parking", action="store_true",
                    help="parked rows with KITTI's gaps between neighbours (kitti style)")
+    p.add_argument("--kerb-walls", type=probability, default=0.0, metavar="P",
+                   help="probability per road side of a narrow sidewalk with facades, walls, "
+                   "fences and hedges at its back (kitti style; default 0)")
     p.add_argument("--bev-png", type=Path, default=None,
                    help="save a BEV of the first frame, read back through the KITTI reader")
     return p
@@ -110,7 +117,7 @@ def main(argv: list[str] | None = None) -> int:
             rig = None
         style = make_style(args.style, randomise=args.randomise,
                            roadside_clutter=args.roadside_clutter,
-                           kitti_parking=args.kitti_parking)
+                           kitti_parking=args.kitti_parking, kerb_walls=args.kerb_walls)
         written = simulate_dataset(
             args.out, drives=args.drives, frames=args.frames, terrain=args.terrain,
             seed=args.seed, layout=args.layout, workers=args.workers,

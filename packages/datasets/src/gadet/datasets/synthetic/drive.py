@@ -30,6 +30,7 @@ from gadet.datasets.kitti.calib import KittiCalib
 from gadet.datasets.kitti.convert import boxes_lidar_to_camera, project_to_image
 from gadet.datasets.synthetic.calibration import kitti_2011_09_26
 from gadet.datasets.synthetic.rig import Rig, instance_points, render
+from gadet.datasets.synthetic.roadside import KERB_STREAM, narrow_kerb_sidewalks
 from gadet.datasets.synthetic.scene import World, actor_poses, actor_primitives, make_world
 from gadet.datasets.synthetic.sensor import INSTANCE_SHIFT, Hdl64e, Primitives, cast, hdl64e
 from gadet.datasets.synthetic.style import DriveStyle, WorldStyle, draw_drive_style, tilt_matrix
@@ -104,7 +105,9 @@ def simulate_drive(
         frame, ``meta.track_id`` the instance ids. ``extras`` holds ``T_world_lidar`` (4, 4),
         ``terrain`` (the kind drawn), ``ego_speed_mps`` and ``n_points`` (per box); with a
         rig also ``rig`` (its name) and the :data:`POINT_FIELDS`; with a style ``style`` (its
-        name) and ``style_draw``. A style's ego sway makes ``T_world_lidar`` pitch and roll.
+        name) and ``style_draw``, and with ``style.kerb_walls`` also ``kerb_walls`` (which
+        sides, right then left, have kerb walls). A style's ego sway makes ``T_world_lidar``
+        pitch and roll.
     """
     if terrain not in TERRAIN_CHOICES:
         raise ValueError(f"terrain must be one of {TERRAIN_CHOICES}, got {terrain!r}")
@@ -125,7 +128,12 @@ def simulate_drive(
                          f"{sensor.rate_hz} Hz")
     duration = n_frames / sensor.rate_hz
     ground = make_terrain(kind, s_min_m=-450.0, s_max_m=14.0 * duration + 450.0, rng=rng)
-    world = make_world(ground, duration_s=duration, rng=rng, density=density, style=style)
+    kerb_sides = None
+    if style is not None and style.kerb_walls > 0:
+        ground, kerb_sides = narrow_kerb_sidewalks(
+            ground, style.kerb_walls, np.random.default_rng([int(seed) % 2**63, KERB_STREAM]))
+    world = make_world(ground, duration_s=duration, rng=rng, density=density, style=style,
+                       kerb_sides=kerb_sides)
     calib = kitti_calib()
     drive = f"{DATE}_drive_{drive_index:04d}_sync"
     sway = drive_style if rig is None else None
@@ -136,6 +144,8 @@ def simulate_drive(
     ]
     styled = ({} if style is None else
               {"style": style.name, "style_draw": drive_style.summary()})
+    if kerb_sides is not None:
+        styled["kerb_walls"] = [bool(v) for v in kerb_sides]
     # label each actor from its first to its last frame with points
     counts = np.stack([r["n_points"] for r in raw])  # (F, A)
     seen = counts > 0

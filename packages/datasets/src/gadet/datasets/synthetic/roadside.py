@@ -20,10 +20,21 @@ Everything stays beyond the sidewalk's outer edge, off the road and the walking 
 label boxes stay pure, as :mod:`gadet.datasets.synthetic.scene` promises) and clear of
 junctions, and stands on the lowest ground under its footprint, sunk a little so that nothing
 floats. Lengths in metres.
+
+**Kerb walls** (:func:`narrow_kerb_sidewalks`, :func:`kerb_walls`; the style's ``kerb_walls``).
+The world's sidewalks are 2.2 to 4.5 m wide with a verge behind, so a parked car never stands
+within 2 m of a wall. Old-town streets are narrower: a facade, a garden wall, a fence or a
+hedge stands at the back of a sidewalk of a metre or less, and a parked car's side is half a
+metre to a metre and a half from it. On the real frames one such Car, 0.5 m from a wall, gets no
+box from the shipped weights, and a box scoring 0.98 once the wall's points beside it are removed
+(``BENCHMARKS.md``, a diagnosis of the test frames: this part of the world was designed after it).
+A kerb-wall side has a sidewalk of :data:`KERB_SIDEWALK_M`, no verge, and along its outer edge a
+row of facades, walls, fences and hedges with gaps for driveways.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -32,10 +43,14 @@ from gadet.datasets.synthetic.sensor import BOX, CYLINDER_Z, ELLIPSOID, Primitiv
 from gadet.datasets.synthetic.terrain import Terrain
 from gadet.datasets.synthetic.traffic import JUNCTION_CLEAR_M, near_junction
 
-VEGETATION, BUILDING, OTHER_OBJECT = 70, 50, 99
+VEGETATION, BUILDING, FENCE, OTHER_OBJECT = 70, 50, 51, 99
 CLUMP_RADIUS_M = (0.1, 0.3)
 LEAF_RETURN = (0.45, 0.9)
 LEAF_REFLECTIVITY = (0.15, 0.5)
+KERB_SIDEWALK_M = (0.3, 1.2)
+KERB_STREAM = 0x6B57  # a drive's kerb-wall sides come from their own stream of its seed
+KERB_PIECES = ("facade", "wall", "fence", "hedge")
+KERB_PIECE_P = (0.5, 0.2, 0.15, 0.15)
 
 
 @dataclass
@@ -217,4 +232,92 @@ def roadside_clutter(terrain: Terrain, s_lo: float, s_hi: float, rng: np.random.
     return out.primitives()
 
 
-__all__ = ["roadside_clutter", "foliage"]
+def narrow_kerb_sidewalks(terrain: Terrain, probability: float,
+                          rng: np.random.Generator) -> tuple[Terrain, np.ndarray]:
+    """Make each side of the road a kerb-wall side with ``probability``.
+
+    Parameters
+    ----------
+    terrain : Terrain
+    probability : float
+        In [0, 1], per side.
+    rng : numpy.random.Generator
+        Two uniforms and two widths are drawn from it, whatever the outcome.
+
+    Returns
+    -------
+    terrain : Terrain
+        ``terrain`` with each kerb-wall side's sidewalk :data:`KERB_SIDEWALK_M` wide and no
+        verge; the other side as it was.
+    sides : ndarray of shape (2,), bool
+        Which sides (right, then left: :meth:`Terrain.outer_edges`) are kerb-wall sides.
+    """
+    if not 0.0 <= probability <= 1.0:
+        raise ValueError(f"kerb-wall probability must be in [0, 1], got {probability}")
+    sides = rng.random(2) < probability
+    widths = rng.uniform(*KERB_SIDEWALK_M, 2)
+    narrowed = dataclasses.replace(
+        terrain, sidewalk_width=np.where(sides, widths, terrain.sidewalk_width),
+        verge_width=np.where(sides, 0.0, terrain.verge_width))
+    return narrowed, sides
+
+
+def _kerb_piece(out: _Collector, rng, kind: str, s: float, length: float, side: float,
+                walk_end: float) -> None:
+    """One facade, wall, fence or hedge from station ``s``, its face at the sidewalk's end."""
+    mid = s + length / 2
+    if kind == "facade":
+        depth, height = float(rng.uniform(6.0, 12.0)), float(rng.uniform(4.0, 16.0))
+        g = out.ground_min(mid, side * (walk_end + depth / 2), length / 2, depth / 2) - 0.3
+        out.put(BOX, mid, side * (walk_end + depth / 2), g + height / 2,
+                (length / 2, depth / 2, height / 2), float(rng.uniform(0.25, 0.6)), BUILDING)
+    elif kind == "wall":
+        height = float(rng.uniform(0.9, 2.2))
+        g = out.ground_min(mid, side * (walk_end + 0.125), length / 2, 0.125) - 0.2
+        out.put(BOX, mid, side * (walk_end + 0.125), g + (height + 0.2) / 2,
+                (length / 2, 0.125, (height + 0.2) / 2), float(rng.uniform(0.3, 0.5)), BUILDING)
+    elif kind == "fence":
+        panel, height = float(rng.uniform(2.0, 3.0)), float(rng.uniform(1.0, 1.8))
+        for p in np.arange(s, s + length - panel, panel + 0.15):
+            pm = float(p + panel / 2)
+            g = out.ground_min(pm, side * (walk_end + 0.03), panel / 2, 0.03) - 0.1
+            out.put(BOX, pm, side * (walk_end + 0.03), g + (height + 0.1) / 2,
+                    (panel / 2, 0.03, (height + 0.1) / 2), 0.35, FENCE)
+    else:  # a hedge; its leaf clumps stay beyond the sidewalk
+        depth, height = float(rng.uniform(0.6, 1.5)), float(rng.uniform(1.0, 2.3))
+        foliage(out, rng, mid, side * (walk_end + CLUMP_RADIUS_M[1] + depth / 2),
+                (length / 2, depth / 2, height / 2), fill=float(rng.uniform(0.25, 0.45)),
+                ellipsoid=False)
+
+
+def kerb_walls(terrain: Terrain, sides: np.ndarray, s_lo: float, s_hi: float,
+               rng: np.random.Generator, *, keep_clear: np.ndarray | tuple = ()) -> Primitives:
+    """Facades, garden walls, fences and hedges along the sidewalk's outer edge of each
+    kerb-wall side (:func:`narrow_kerb_sidewalks`).
+
+    Pieces follow one another (:data:`KERB_PIECES` with probabilities :data:`KERB_PIECE_P`;
+    facades 8 to 30 m long, 6 to 12 m deep and 4 to 16 m high; walls 0.9 to 2.2 m high; fences
+    1 to 1.8 m; hedges 1 to 2.3 m) with 0.3 to 5 m between them, none within
+    :data:`~gadet.datasets.synthetic.traffic.JUNCTION_CLEAR_M` of a junction.
+
+    Returns
+    -------
+    Primitives
+        In the world frame; nothing nearer the road than the sidewalk's outer edge.
+    """
+    walk_ends, _ = terrain.outer_edges()
+    out = _Collector(terrain, np.asarray(keep_clear, np.float64))
+    for k, side in enumerate((-1.0, 1.0)):
+        if not sides[k]:
+            continue
+        s = s_lo + rng.uniform(0.0, 5.0)
+        while s < s_hi:
+            kind = str(rng.choice(KERB_PIECES, p=KERB_PIECE_P))
+            length = float(rng.uniform(8.0, 30.0) if kind == "facade" else rng.uniform(3.0, 15.0))
+            if out.clear_of_junctions(s + length / 2, length / 2):
+                _kerb_piece(out, rng, kind, s, length, side, float(walk_ends[k]))
+            s += length + rng.uniform(0.3, 5.0)
+    return out.primitives()
+
+
+__all__ = ["foliage", "kerb_walls", "narrow_kerb_sidewalks", "roadside_clutter"]

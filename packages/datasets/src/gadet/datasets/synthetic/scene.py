@@ -34,7 +34,7 @@ import numpy as np
 from gadet.datasets.synthetic.kitti_gaps import kitti_gap_table
 from gadet.datasets.synthetic.kitti_shapes import kitti_vehicle
 from gadet.datasets.synthetic.kitti_sizes import kitti_size_table
-from gadet.datasets.synthetic.roadside import roadside_clutter
+from gadet.datasets.synthetic.roadside import kerb_walls, roadside_clutter
 from gadet.datasets.synthetic.sensor import (
     BOX,
     CYLINDER_Y,
@@ -67,6 +67,8 @@ GROUND_CLEARANCE_M = 0.03
 # its faces, scattered by 2 cm of range noise, stay inside (KITTI's annotated boxes are loose too)
 BOX_MARGIN_M = 0.05
 EGO_LANE_D_M = -LANE_WIDTH_M / 2
+# the narrowest sidewalk with a walking strip (0.6 m from the kerb): a pedestrian's box fits
+MIN_WALKING_STRIP_M = 1.0
 
 
 def _shape(parts: list[tuple[int, tuple, tuple, float, int]]) -> Shape:
@@ -351,7 +353,7 @@ def _kitti_row(s_lo, s_hi, rng, style, *, occupancy: float) -> Iterator[tuple[st
 
 def make_world(
     terrain: Terrain, *, duration_s: float, rng: np.random.Generator, density: float = 1.0,
-    style: WorldStyle | None = None,
+    style: WorldStyle | None = None, kerb_sides: np.ndarray | None = None,
 ) -> World:
     """Populate a terrain with actors and clutter for a drive of ``duration_s`` seconds.
 
@@ -368,6 +370,12 @@ def make_world(
         ``None``: the first world. A style (:mod:`gadet.datasets.synthetic.style`) shapes and
         sizes the objects after KITTI and, with ``style.crossing``, adds junctions where
         vehicles cross the road (parked cars and clutter keep the junctions clear).
+    kerb_sides : ndarray of shape (2,), bool, optional
+        The kerb-wall sides (right, left) of a terrain narrowed by
+        :func:`~gadet.datasets.synthetic.roadside.narrow_kerb_sidewalks`: their facades, walls,
+        fences and hedges are drawn last (so the world without them is the same draw for draw);
+        their sidewalks hold no pole, tree pit or walking strip that would not fit (the draws
+        are made all the same).
 
     Returns
     -------
@@ -427,6 +435,7 @@ def make_world(
         strips = [ROAD_EDGE_M + 0.6]
         if width >= 2.8:
             strips.append(walk_end[k] - 1.0)
+        walkable = width >= MIN_WALKING_STRIP_M
         for ad in strips:
             speed = float(rng.choice([0.0, rng.uniform(1.0, 1.6)])) * rng.choice([-1.0, 1.0])
             extra = abs(speed) * duration_s
@@ -439,7 +448,8 @@ def make_world(
                 shape = pedestrian_shape(h,
                                          stride=float(rng.uniform(0.05, 0.55) if speed else 0.15),
                                          cloth=float(rng.uniform(0.2, 0.6)))
-                add("Pedestrian", shape, c, side * ad, speed, facing)
+                if walkable:
+                    add("Pedestrian", shape, c, side * ad, speed, facing)
     world = World(terrain=terrain, static=Primitives.empty(), actors=tuple(actors),
                   ego_speed_mps=ego_speed)
     if len(junctions):
@@ -448,18 +458,25 @@ def make_world(
                                                                         max_length_m=7.0))
     if len(world.actors) >= 65536:
         raise ValueError(f"too many actors for 16-bit instance ids: {len(world.actors)}")
-    static = _clutter(terrain, s_lo - 30, s_hi + 30, rng, keep_clear=junctions)
+    kerb = np.zeros(2, bool) if kerb_sides is None else np.asarray(kerb_sides, bool)
+    static = _clutter(terrain, s_lo - 30, s_hi + 30, rng, keep_clear=junctions,
+                      bare_sidewalks=kerb)
     if style is not None and style.roadside_clutter:
         # drawn last, so that the world without it is the same draw for draw
         static = Primitives.concatenate([static, roadside_clutter(
             terrain, s_lo - 30, s_hi + 30, rng, keep_clear=junctions)])
+    if kerb.any():
+        static = Primitives.concatenate([static, kerb_walls(
+            terrain, kerb, s_lo - 30, s_hi + 30, rng, keep_clear=junctions)])
     return World(terrain=terrain, static=static, actors=world.actors, ego_speed_mps=ego_speed)
 
 
 def _clutter(terrain: Terrain, s_lo: float, s_hi: float, rng: np.random.Generator, *,
-             keep_clear: np.ndarray | tuple = ()) -> Primitives:
+             keep_clear: np.ndarray | tuple = (), bare_sidewalks: np.ndarray = (False, False),
+             ) -> Primitives:
     """Poles, trees, bushes, fences, walls and buildings beside the road, none within
-    ``JUNCTION_CLEAR_M`` of a station in ``keep_clear``."""
+    ``JUNCTION_CLEAR_M`` of a station in ``keep_clear``; no pole or tree pit on the sidewalks
+    of the sides marked in ``bare_sidewalks`` (right, left), whose draws are made all the same."""
     walk_end, verge_end = terrain.outer_edges()
     kind, centre, half, yaw, refl, label = [], [], [], [], [], []
 
@@ -483,14 +500,16 @@ def _clutter(terrain: Terrain, s_lo: float, s_hi: float, rng: np.random.Generato
     urban = terrain.kind == "urban"
     for k, side in enumerate((-1.0, 1.0)):
         furniture = walk_end[k] - 0.35
+        bare = bool(bare_sidewalks[k])
         # poles, some with a traffic sign
         s = s_lo + rng.uniform(0, 30)
         while s < s_hi:
             r, height = float(rng.uniform(0.07, 0.12)), float(rng.uniform(4.5, 8.0))
             g = ground(s, side * furniture) - 0.2
-            put(CYLINDER_Z, s, side * furniture, g + (height + 0.2) / 2, (r, r, (height + 0.2) / 2),
-                0.5, POLE)
-            if rng.random() < 0.4:
+            if not bare:
+                put(CYLINDER_Z, s, side * furniture, g + (height + 0.2) / 2,
+                    (r, r, (height + 0.2) / 2), 0.5, POLE)
+            if rng.random() < 0.4 and not bare:
                 put(BOX, s, side * furniture, g + height - 0.6, (0.03, 0.35, 0.35), 0.9, SIGN)
             s += rng.uniform(20.0, 45.0)
         # trees: in pits on the furniture line (urban) or on the verge
@@ -503,10 +522,11 @@ def _clutter(terrain: Terrain, s_lo: float, s_hi: float, rng: np.random.Generato
             crown_r = float(min(rng.uniform(1.2, 2.8), ad - ROAD_EDGE_M - 0.5))
             crown_z = float(rng.uniform(1.0, 2.3))
             g = ground(s, side * ad) - 0.2
-            put(CYLINDER_Z, s, side * ad, g + (trunk_h + 0.2) / 2,
-                (trunk_r, trunk_r, (trunk_h + 0.2) / 2), 0.25, TRUNK)
-            put(ELLIPSOID, s, side * ad, g + 0.2 + trunk_h + 0.8 * crown_z,
-                (crown_r, crown_r, crown_z), 0.45, VEGETATION)
+            if not (bare and urban):  # beyond the sidewalk (not urban) a tree still fits
+                put(CYLINDER_Z, s, side * ad, g + (trunk_h + 0.2) / 2,
+                    (trunk_r, trunk_r, (trunk_h + 0.2) / 2), 0.25, TRUNK)
+                put(ELLIPSOID, s, side * ad, g + 0.2 + trunk_h + 0.8 * crown_z,
+                    (crown_r, crown_r, crown_z), 0.45, VEGETATION)
             s += rng.uniform(8.0, 30.0) if not urban else rng.uniform(10.0, 20.0)
         # bushes on the verge and beyond
         s = s_lo + rng.uniform(0, 10)

@@ -18,7 +18,10 @@ The default world (no style) is the simulator's first one, bit for bit. The ``ki
 - with ``roadside_clutter``, the hard negatives of :mod:`gadet.datasets.synthetic.roadside`:
   porous hedges and shrubs, undergrowth and kerb-side objects;
 - with ``kitti_parking``, parked cars bumper to bumper with the gaps between neighbours in
-  KITTI's labels (:mod:`gadet.datasets.synthetic.kitti_gaps`) instead of fixed 5.9 m slots.
+  KITTI's labels (:mod:`gadet.datasets.synthetic.kitti_gaps`) instead of fixed 5.9 m slots;
+- with ``kerb_walls`` > 0, each side of a drive's road is, with that probability, an old-town
+  kerb: a sidewalk 0.3 to 1.2 m wide with facades, walls, fences and hedges at its back
+  (:func:`~gadet.datasets.synthetic.roadside.kerb_walls`), drawn from the drive's seed alone.
 
 A :class:`Randomisation` adds domain randomisation over what differs between rigs and days:
 each drive draws its mount height and tilt, its beam layout (lasers dropped, spacing scaled,
@@ -108,6 +111,10 @@ class WorldStyle:
         Park the cars of each row with KITTI's gaps between neighbours
         (:mod:`gadet.datasets.synthetic.kitti_gaps`; a quarter under 1.6 m) instead of one car
         per 5.9 m slot (2 to 7 m apart).
+    kerb_walls : float
+        The probability, per side of each drive's road, of a narrow sidewalk with facades,
+        walls, fences and hedges at its back (:mod:`gadet.datasets.synthetic.roadside`); 0
+        (default) leaves the world as it was, draw for draw.
     randomisation : Randomisation, optional
         ``None``: every drive has the nominal rig.
     """
@@ -119,6 +126,7 @@ class WorldStyle:
     crossing: bool = True
     roadside_clutter: bool = False
     kitti_parking: bool = False
+    kerb_walls: float = 0.0
     randomisation: Randomisation | None = None
 
     def __post_init__(self) -> None:
@@ -127,6 +135,9 @@ class WorldStyle:
         if self.ego_sway_deg < 0 or self.mount_height_m <= 0:
             raise ValueError(f"ego_sway_deg must be >= 0 and mount_height_m > 0, got "
                              f"{self.ego_sway_deg}, {self.mount_height_m}")
+        if not 0.0 <= self.kerb_walls <= 1.0:
+            raise ValueError(f"kerb_walls is a probability per side, in [0, 1]; got "
+                             f"{self.kerb_walls}")
 
     def to_dict(self) -> dict:
         """A JSON-ready record (lists, not tuples), for manifests."""
@@ -134,14 +145,15 @@ class WorldStyle:
 
 
 def kitti_style(*, randomise: bool = False, roadside_clutter: bool = False,
-                kitti_parking: bool = False) -> WorldStyle:
+                kitti_parking: bool = False, kerb_walls: float = 0.0) -> WorldStyle:
     """The ``kitti`` style, with the default :class:`Randomisation` when ``randomise``."""
     return WorldStyle(randomisation=Randomisation() if randomise else None,
-                      roadside_clutter=roadside_clutter, kitti_parking=kitti_parking)
+                      roadside_clutter=roadside_clutter, kitti_parking=kitti_parking,
+                      kerb_walls=kerb_walls)
 
 
 def make_style(name: str, *, randomise: bool = False, roadside_clutter: bool = False,
-               kitti_parking: bool = False) -> WorldStyle | None:
+               kitti_parking: bool = False, kerb_walls: float = 0.0) -> WorldStyle | None:
     """The style called ``name`` (``default``: ``None``, the first world)."""
     if name not in STYLES:
         raise ValueError(f"unknown world style {name!r}; expected one of {STYLES}")
@@ -152,9 +164,11 @@ def make_style(name: str, *, randomise: bool = False, roadside_clutter: bool = F
             raise ValueError("roadside clutter needs a world style (kitti), not default")
         if kitti_parking:
             raise ValueError("KITTI's parking gaps need a world style (kitti), not default")
+        if kerb_walls:
+            raise ValueError("kerb walls need a world style (kitti), not default")
         return None
     return kitti_style(randomise=randomise, roadside_clutter=roadside_clutter,
-                       kitti_parking=kitti_parking)
+                       kitti_parking=kitti_parking, kerb_walls=kerb_walls)
 
 
 @dataclass(frozen=True)
