@@ -67,8 +67,10 @@ GROUND_CLEARANCE_M = 0.03
 # its faces, scattered by 2 cm of range noise, stay inside (KITTI's annotated boxes are loose too)
 BOX_MARGIN_M = 0.05
 EGO_LANE_D_M = -LANE_WIDTH_M / 2
-# the narrowest sidewalk with a walking strip (0.6 m from the kerb): a pedestrian's box fits
+# the narrowest sidewalks with a walking strip (0.6 m from the kerb: a pedestrian's box fits),
+# and with poles and tree pits on a furniture line 0.35 m from their back (a crown fits above)
 MIN_WALKING_STRIP_M = 1.0
+MIN_FURNITURE_WALK_M = 1.5
 
 
 def _shape(parts: list[tuple[int, tuple, tuple, float, int]]) -> Shape:
@@ -372,10 +374,13 @@ def make_world(
         vehicles cross the road (parked cars and clutter keep the junctions clear).
     kerb_sides : ndarray of shape (2,), bool, optional
         The kerb-wall sides (right, left) of a terrain narrowed by
-        :func:`~gadet.datasets.synthetic.roadside.narrow_kerb_sidewalks`: their facades, walls,
-        fences and hedges are drawn last (so the world without them is the same draw for draw);
-        their sidewalks hold no pole, tree pit or walking strip that would not fit (the draws
-        are made all the same).
+        :func:`~gadet.datasets.synthetic.roadside.narrow_kerb_sidewalks`. Their facades, walls,
+        fences and hedges are drawn last, so the world without them is the same draw for draw.
+
+    A sidewalk narrower than :data:`MIN_WALKING_STRIP_M` has no walking strip, and one narrower
+    than :data:`MIN_FURNITURE_WALK_M` no pole or tree pit (their draws are made all the same).
+    The terrains of :func:`~gadet.datasets.synthetic.terrain.make_terrain` have none so narrow
+    (2.2 m or more).
 
     Returns
     -------
@@ -459,8 +464,7 @@ def make_world(
     if len(world.actors) >= 65536:
         raise ValueError(f"too many actors for 16-bit instance ids: {len(world.actors)}")
     kerb = np.zeros(2, bool) if kerb_sides is None else np.asarray(kerb_sides, bool)
-    static = _clutter(terrain, s_lo - 30, s_hi + 30, rng, keep_clear=junctions,
-                      bare_sidewalks=kerb)
+    static = _clutter(terrain, s_lo - 30, s_hi + 30, rng, keep_clear=junctions)
     if style is not None and style.roadside_clutter:
         # drawn last, so that the world without it is the same draw for draw
         static = Primitives.concatenate([static, roadside_clutter(
@@ -472,11 +476,10 @@ def make_world(
 
 
 def _clutter(terrain: Terrain, s_lo: float, s_hi: float, rng: np.random.Generator, *,
-             keep_clear: np.ndarray | tuple = (), bare_sidewalks: np.ndarray = (False, False),
-             ) -> Primitives:
+             keep_clear: np.ndarray | tuple = ()) -> Primitives:
     """Poles, trees, bushes, fences, walls and buildings beside the road, none within
-    ``JUNCTION_CLEAR_M`` of a station in ``keep_clear``; no pole or tree pit on the sidewalks
-    of the sides marked in ``bare_sidewalks`` (right, left), whose draws are made all the same."""
+    ``JUNCTION_CLEAR_M`` of a station in ``keep_clear``; no pole or tree pit on a sidewalk
+    narrower than :data:`MIN_FURNITURE_WALK_M` (their draws are made all the same)."""
     walk_end, verge_end = terrain.outer_edges()
     kind, centre, half, yaw, refl, label = [], [], [], [], [], []
 
@@ -500,7 +503,7 @@ def _clutter(terrain: Terrain, s_lo: float, s_hi: float, rng: np.random.Generato
     urban = terrain.kind == "urban"
     for k, side in enumerate((-1.0, 1.0)):
         furniture = walk_end[k] - 0.35
-        bare = bool(bare_sidewalks[k])
+        bare = walk_end[k] - ROAD_EDGE_M < MIN_FURNITURE_WALK_M
         # poles, some with a traffic sign
         s = s_lo + rng.uniform(0, 30)
         while s < s_hi:
