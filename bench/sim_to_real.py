@@ -26,10 +26,11 @@ Usage::
 4. prints the commands that evaluate it on the 19 real KITTI frames of the sample data
    (``bench/evaluate_real.py``), beside the ``make demo`` model.
 
-The shipped weights (``gadet.models.pretrained``) are five runs of it, 6,000 steps on the
+The shipped weights (``gadet.models.pretrained``) are six runs of it, 6,000 steps on the
 ``kitti`` world, then 3,000 more on the same world with the roadside clutter, then 3,000 more on
 150 drives of that world, then 3,000 from those weights with the object-part dropout and a fresh
-schedule at a quarter of the first rate::
+schedule at a quarter of the first rate, then 3,000 more the same way on 150 drives with kerb
+walls::
 
     python bench/sim_to_real.py --drives 50 --steps 3000
     python bench/sim_to_real.py --drives 50 --steps 6000 --resume runs/sim_to_real/model_3000.ckpt
@@ -40,9 +41,12 @@ schedule at a quarter of the first rate::
     python bench/sim_to_real.py --drives 150 --steps 3000 --roadside-clutter \
         --init runs/sim_to_real_more/model.ckpt --object-parts --learning-rate 0.0005 \
         --lr-decay-steps 500 --out runs/sim_to_real_parts
+    python bench/sim_to_real.py --drives 150 --steps 3000 --roadside-clutter --kerb-walls 0.3 \
+        --init runs/sim_to_real_parts/model.ckpt --object-parts --learning-rate 0.0005 \
+        --lr-decay-steps 500 --out runs/s2r_f
 
 (``model_3000.ckpt`` and ``model_6000.ckpt`` are copies of ``<out>/model.ckpt`` after the first
-two runs. The last run's world is the fourth's, the same seed: simulated again under its
+two runs. The fifth run's world is the fourth's, the same seed: simulated again under its
 ``--out``, or ``world`` and ``shards`` linked there from the fourth's.) It writes
 ``<out>/times.json`` (wall seconds per stage, seconds per simulated frame and per training step,
 start-up included) and prints them. A world already simulated under ``<out>``

@@ -3,7 +3,8 @@
 ``weights/car_sim2real.ckpt`` is a Car detector trained on the synthetic world alone (KITTI-style
 rendering with domain randomisation, then the same world with roadside clutter as hard
 negatives, then three times as many drives of it, then a fresh schedule with object parts
-dropped; never shown a real label), a Lightning checkpoint without optimizer state that loads
+dropped, then the same on drives with kerb walls; never shown a real label), a Lightning
+checkpoint without optimizer state that loads
 with ``weights_only=True``. How it was trained and what it scores on
 real KITTI frames is in BENCHMARKS.md ("Synthetic to real").
 
