@@ -36,6 +36,7 @@ from pathlib import Path
 from _machine import record_head, write_record  # noqa: I001 (bench/ is the script's folder)
 
 from pipelines import chain
+from pipelines._args import probability
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -54,7 +55,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="unmatched detections per frame allowed")
     p.add_argument("--kitti-parking", action="store_true",
                    help="the held-out world parks its rows with KITTI's gaps")
-    p.add_argument("--kerb-walls", type=float, default=0.0, metavar="P",
+    p.add_argument("--kerb-walls", type=probability, default=0.0, metavar="P",
                    help="the held-out world's probability per road side of kerb walls")
     p.add_argument("--tta", action="store_true",
                    help="flip test-time augmentation (CheckpointDetector(flip_tta=True))")

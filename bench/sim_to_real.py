@@ -63,6 +63,7 @@ import sys
 from pathlib import Path
 
 from pipelines import chain
+from pipelines._args import probability
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / "configs" / "sim_to_real.yaml"
@@ -87,7 +88,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="hedges, porous shrubs, undergrowth and kerb-side objects in the world")
     p.add_argument("--kitti-parking", action="store_true",
                    help="parked rows with KITTI's gaps between neighbours in the world")
-    p.add_argument("--kerb-walls", type=float, default=0.0, metavar="P",
+    p.add_argument("--kerb-walls", type=probability, default=0.0, metavar="P",
                    help="probability per road side of facades, walls, fences and hedges at the "
                    "back of a narrow sidewalk (default 0)")
     p.add_argument("--resume", type=Path, default=None,

@@ -24,10 +24,11 @@ floats. Lengths in metres.
 **Kerb walls** (:func:`narrow_kerb_sidewalks`, :func:`kerb_walls`; the style's ``kerb_walls``).
 The world's sidewalks are 2.2 to 4.5 m wide with a verge behind, so a parked car never stands
 within 2 m of a wall. Old-town streets are narrower: a facade, a garden wall, a fence or a
-hedge stands at the back of a sidewalk of a metre or less, and a parked car's side is half a
-metre to a metre and a half from it. On the real frames one such Car, 0.5 m from a wall, gets no
-box from the shipped weights, and a box scoring 0.98 once the wall's points beside it are removed
-(``BENCHMARKS.md``, a diagnosis of the test frames: this part of the world was designed after it).
+hedge stands at the back of a sidewalk about a metre wide, and a parked car's side is half a
+metre to a metre and a half from it. On the real frames one such Car, 0.5 m from a wall, got no
+box from the weights trained without these walls, and a box scoring 0.98 once the wall's points
+beside it were removed (``BENCHMARKS.md``; a diagnosis of a test frame, after which this part of
+the world was designed).
 A kerb-wall side has a sidewalk of :data:`KERB_SIDEWALK_M`, no verge, and along its outer edge a
 row of facades, walls, fences and hedges with gaps for driveways.
 """
