@@ -215,12 +215,15 @@ def test_kerb_walls_keep_the_label_boxes_pure():
         sem = f.point_labels & 0xFFFF
         clutter = np.isin(sem, [BUILDING, FENCE, VEGETATION, OTHER_OBJECT])
         assert (inside & clutter).sum() <= 0.01 * inside.sum()
-        # parked cars stand 0.55 to 1.45 m from the walls behind them
+        # parked cars stand 0.55 to 1.45 m from the walls behind them (their label boxes 5 cm
+        # less): no wall within 0.45 m of a box's side, some within 1.5 m
         cars = f.boxes[[n == "Car" for n in f.names]]
-        grown = cars.copy()
-        grown[:, 4] += 2 * 1.5
         walls = f.points[np.isin(sem, [BUILDING, FENCE])]
-        near_wall += int(points_in_boxes(walls, grown).any(0).sum())
+        near, far = cars.copy(), cars.copy()
+        near[:, 4] += 2 * 0.45
+        far[:, 4] += 2 * 1.5
+        assert not points_in_boxes(walls, near).any()
+        near_wall += int(points_in_boxes(walls, far).any(0).sum())
     assert near_wall >= 2
     plain = simulate_drive(terrain="urban", n_frames=1, seed=5, azimuth_steps=900,
                            style=kitti_style(roadside_clutter=True))
