@@ -61,6 +61,7 @@ def best_match(detector, points: np.ndarray, car: np.ndarray, name: str) -> tupl
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    from gadet.datasets.errors import DataFormatError
     from gadet.datasets.kitti.object import KittiObjectDataset
     from gadet.models.infer import CheckpointDetector
     from gadet.models.pretrained import pretrained_checkpoint
@@ -70,8 +71,11 @@ def main(argv: list[str] | None = None) -> int:
         print("probe_real_context.py: error: --car takes x,y and --remove "
               "x_min,x_max,y_min,y_max", file=sys.stderr)
         return 2
-    dataset = KittiObjectDataset(chain.sample_data() / folder, crop_fov=False)
-    frame = dataset[dataset.frame_ids.index(frame_id)]
+    try:
+        frame = KittiObjectDataset(chain.sample_data() / folder, crop_fov=False)[frame_id]
+    except (DataFormatError, FileNotFoundError) as err:  # a missing folder, frame or file
+        print(f"probe_real_context.py: error: {err}", file=sys.stderr)
+        return 2
     cars = np.flatnonzero([n == "Car" for n in frame.names])
     if len(cars) == 0:
         print(f"probe_real_context.py: error: {args.frame} labels no Car", file=sys.stderr)

@@ -4,9 +4,8 @@
 rendering with domain randomisation, then the same world with roadside clutter as hard
 negatives, then three times as many drives of it, then a fresh schedule with object parts
 dropped, then the same on drives with kerb walls; never shown a real label), a Lightning
-checkpoint without optimizer state that loads
-with ``weights_only=True``. How it was trained and what it scores on
-real KITTI frames is in BENCHMARKS.md ("Synthetic to real").
+checkpoint without optimizer state that loads with ``weights_only=True``. How it was trained
+and what it scores on real KITTI frames is in BENCHMARKS.md ("Synthetic to real").
 
 Its operating threshold, :data:`OPERATING_THRESHOLD`, is chosen on synthetic drives it was not
 trained on (``bench/operating_point.py``), never on real frames: the lowest score, on a 0.05

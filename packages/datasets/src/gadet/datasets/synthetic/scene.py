@@ -463,15 +463,15 @@ def make_world(
                                                                         max_length_m=7.0))
     if len(world.actors) >= 65536:
         raise ValueError(f"too many actors for 16-bit instance ids: {len(world.actors)}")
-    kerb = np.zeros(2, bool) if kerb_sides is None else np.asarray(kerb_sides, bool)
     static = _clutter(terrain, s_lo - 30, s_hi + 30, rng, keep_clear=junctions)
     if style is not None and style.roadside_clutter:
         # drawn last, so that the world without it is the same draw for draw
         static = Primitives.concatenate([static, roadside_clutter(
             terrain, s_lo - 30, s_hi + 30, rng, keep_clear=junctions)])
-    if kerb.any():
+    if kerb_sides is not None and np.any(kerb_sides):
         static = Primitives.concatenate([static, kerb_walls(
-            terrain, kerb, s_lo - 30, s_hi + 30, rng, keep_clear=junctions)])
+            terrain, np.asarray(kerb_sides, bool), s_lo - 30, s_hi + 30, rng,
+            keep_clear=junctions)])
     return World(terrain=terrain, static=static, actors=world.actors, ego_speed_mps=ego_speed)
 
 
